@@ -1,0 +1,439 @@
+"""Capture (SPEC section 3) and maps (SPEC section 4) folders, and EXR/PNG files.
+
+Every problem with a file raises :class:`FormatError` whose text is one line
+that names the file and what is wrong. Writers build the whole folder in a
+temporary sibling and rename it into place at the end, so a failure never
+leaves a half-written folder behind.
+"""
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import json
+import os
+import shutil
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+CAPTURE_FORMAT = "woodscan-capture"
+MAPS_FORMAT = "woodscan-maps"
+FORMAT_VERSION = 1
+MAP_NAMES = ("diffuse", "fiber_color", "fiber_direction", "highlight_width")
+MAP_CHANNELS = {"diffuse": 3, "fiber_color": 3, "fiber_direction": 3, "highlight_width": 1}
+
+
+class FormatError(ValueError):
+    """A capture, maps folder or image that cannot be used; the text names the file."""
+
+
+def _oiio():
+    import OpenImageIO  # noqa: N813 - the module's own name
+    return OpenImageIO
+
+
+# --------------------------------------------------------------------------- images
+
+def _channel_indices(spec, path, wanted):
+    names = list(spec.channelnames)
+    for choice in wanted:
+        if all(c in names for c in choice):
+            return [names.index(c) for c in choice]
+    raise FormatError(f"{path}: has channels {names}, expected {' or '.join('/'.join(c) for c in wanted)}")
+
+
+class ImageReader:
+    """An open image whose rows are read in bands: peak memory is the band, not the image.
+
+    channels: list of alternative channel-name tuples, the first present is used.
+    """
+
+    def __init__(self, path, channels=(("R", "G", "B"),), size=None):
+        oiio = _oiio()
+        self.path = Path(path)
+        if not self.path.is_file():
+            raise FormatError(f"{self.path}: file not found")
+        self._input = oiio.ImageInput.open(str(self.path))
+        if self._input is None:
+            raise FormatError(f"{self.path}: cannot read image ({oiio.geterror().strip() or 'unknown format'})")
+        spec = self._input.spec()
+        self.width, self.height = spec.width, spec.height
+        if size is not None and (self.width, self.height) != tuple(size):
+            self.close()
+            raise FormatError(f"{self.path}: image is {self.width} x {self.height}, expected {size[0]} x {size[1]}")
+        self._indices = _channel_indices(spec, self.path, channels)
+        self._lo, self._hi = min(self._indices), max(self._indices) + 1
+
+    def read_rows(self, row_begin, row_end):
+        """Rows [row_begin, row_end) as float32 (rows, width, channels); NaN/Inf is an error."""
+        data = self._input.read_scanlines(0, 0, row_begin, row_end, 0, self._lo, self._hi, "float")
+        if data is None or (hasattr(data, "size") and data.size == 0):
+            raise FormatError(f"{self.path}: cannot read rows {row_begin}-{row_end} ({_oiio().geterror().strip() or self._input.geterror()})")
+        data = np.asarray(data, dtype=np.float32).reshape(row_end - row_begin, self.width, -1)
+        data = data[..., [i - self._lo for i in self._indices]]
+        if not np.isfinite(data).all():
+            raise FormatError(f"{self.path}: contains NaN or Inf values (rows {row_begin}-{row_end})")
+        return data
+
+    def close(self):
+        if self._input is not None:
+            self._input.close()
+            self._input = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+def read_image(path, channels=(("R", "G", "B"),), size=None):
+    """The whole image as float32 (height, width, channels)."""
+    with ImageReader(path, channels, size) as reader:
+        return reader.read_rows(0, reader.height)
+
+
+def write_image(path, pixels, channel_names=None, dtype="half"):
+    """Write (height, width[, channels]) pixels as EXR (``dtype`` half or float) or PNG/JPEG (uint8)."""
+    oiio = _oiio()
+    pixels = np.asarray(pixels)
+    if pixels.ndim == 2:
+        pixels = pixels[..., None]
+    height, width, nchannels = pixels.shape
+    path = Path(path)
+    is_exr = path.suffix.lower() == ".exr"
+    if channel_names is None:
+        channel_names = {1: ("Y",), 3: ("R", "G", "B"), 4: ("R", "G", "B", "A")}[nchannels]
+    spec = oiio.ImageSpec(width, height, nchannels, dtype if is_exr else "uint8")
+    spec.channelnames = tuple(channel_names)
+    if is_exr:
+        spec.attribute("compression", "zip")
+        data = np.ascontiguousarray(pixels, dtype=np.float32)
+    else:
+        data = np.ascontiguousarray(pixels, dtype=np.uint8)
+    out = oiio.ImageOutput.create(str(path))
+    if out is None or not out.open(str(path), spec):
+        raise FormatError(f"{path}: cannot write image ({oiio.geterror().strip()})")
+    ok = out.write_image(data)
+    out.close()
+    if not ok:
+        raise FormatError(f"{path}: cannot write image ({out.geterror()})")
+
+
+# --------------------------------------------------------------------------- folders
+
+@contextlib.contextmanager
+def atomic_folder(target):
+    """Yield a temporary folder beside ``target``; on success it replaces ``target``.
+
+    On any exception the temporary folder is removed and ``target`` is untouched.
+    """
+    target = Path(target).resolve()
+    target.parent.mkdir(parents=True, exist_ok=True)
+    staging = Path(tempfile.mkdtemp(prefix=f".{target.name}.partial-", dir=target.parent))
+    try:
+        yield staging
+    except BaseException:
+        shutil.rmtree(staging, ignore_errors=True)
+        raise
+    old = None
+    if target.exists():
+        old = target.parent / f".{target.name}.old-{os.getpid()}"
+        shutil.rmtree(old, ignore_errors=True)
+        target.rename(old)
+    staging.rename(target)
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)
+
+
+def _load_json(path, kind):
+    path = Path(path)
+    if path.is_dir():
+        path = path / f"{kind}.json"
+    if not path.is_file():
+        raise FormatError(f"{path}: file not found")
+    try:
+        doc = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise FormatError(f"{path}: not valid JSON ({exc})") from None
+    if not isinstance(doc, dict):
+        raise FormatError(f"{path}: expected a JSON object")
+    expected = CAPTURE_FORMAT if kind == "capture" else MAPS_FORMAT
+    if doc.get("format") != expected:
+        raise FormatError(f"{path}: \"format\" is {doc.get('format')!r}, expected {expected!r}")
+    if doc.get("version") != FORMAT_VERSION:
+        raise FormatError(f"{path}: unknown {kind} format version {doc.get('version')!r} (this reader knows {FORMAT_VERSION})")
+    return path, doc
+
+
+def _require(doc, path, key, kind=None):
+    if key not in doc:
+        raise FormatError(f"{path}: missing key {key!r}")
+    value = doc[key]
+    if kind == "positive_int" and not (isinstance(value, int) and value > 0):
+        raise FormatError(f"{path}: {key!r} must be a positive integer, got {value!r}")
+    if kind == "positive" and not (isinstance(value, (int, float)) and value > 0 and np.isfinite(value)):
+        raise FormatError(f"{path}: {key!r} must be a positive number, got {value!r}")
+    return value
+
+
+def _vector(value, path, where, length=3):
+    try:
+        vec = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        vec = None
+    if vec is None or vec.shape != (length,) or not np.isfinite(vec).all():
+        raise FormatError(f"{path}: {where} must be a list of {length} finite numbers, got {value!r}")
+    return vec
+
+
+# --------------------------------------------------------------------------- capture
+
+@dataclasses.dataclass
+class Light:
+    """One frame of a capture: a distant light or a point light (LED)."""
+    file: str
+    direction: np.ndarray | None = None   # distant: unit vector toward the light
+    irradiance: np.ndarray | None = None  # distant, radiance values: RGB
+    position_m: np.ndarray | None = None  # point light position, metres
+    intensity: np.ndarray | None = None   # point light RGB intensity
+
+    @property
+    def is_point(self):
+        return self.position_m is not None
+
+    def to_json(self):
+        doc = {"file": self.file}
+        if self.is_point:
+            doc["position_m"] = [float(v) for v in self.position_m]
+            doc["intensity"] = [float(v) for v in self.intensity]
+        else:
+            doc["direction"] = [float(v) for v in self.direction]
+            if self.irradiance is not None:
+                doc["irradiance"] = [float(v) for v in self.irradiance]
+        return doc
+
+
+@dataclasses.dataclass
+class Capture:
+    """A capture folder's description (SPEC section 3); images are read on demand."""
+    folder: Path
+    width: int
+    height: int
+    pixel_pitch_m: float
+    ior: float
+    values: str
+    camera: dict
+    lights: list
+    mask: str | None = None
+    extra: dict = dataclasses.field(default_factory=dict)
+
+    @property
+    def json_path(self):
+        return self.folder / "capture.json"
+
+    def pixel_positions(self, row_begin=0, row_end=None):
+        """Sample-frame positions (rows, width, 3) of pixel centres, SPEC section 1."""
+        return pixel_positions(self.width, self.height, self.pixel_pitch_m, row_begin, row_end)
+
+    def open_images(self):
+        """One :class:`ImageReader` per light, checked for size."""
+        readers = []
+        try:
+            for light in self.lights:
+                readers.append(ImageReader(self.folder / light.file, size=(self.width, self.height)))
+        except BaseException:
+            for reader in readers:
+                reader.close()
+            raise
+        return readers
+
+    def open_mask(self):
+        if self.mask is None:
+            return None
+        return ImageReader(self.folder / self.mask, channels=(("Y",), ("R",), ("A",)),
+                           size=(self.width, self.height))
+
+    def to_json(self):
+        doc = {
+            "format": CAPTURE_FORMAT, "version": FORMAT_VERSION,
+            "width": self.width, "height": self.height,
+            "pixel_pitch_m": self.pixel_pitch_m, "ior": self.ior,
+            "values": self.values, "camera": self.camera,
+            "lights": [light.to_json() for light in self.lights],
+        }
+        if self.mask is not None:
+            doc["mask"] = self.mask
+        doc.update(self.extra)
+        return doc
+
+
+def pixel_positions(width, height, pitch, row_begin=0, row_end=None):
+    """Positions (rows, width, 3) of pixel centres in metres (SPEC section 1)."""
+    row_end = height if row_end is None else row_end
+    cols = (np.arange(width) + 0.5 - width / 2.0) * pitch
+    rows = (height / 2.0 - np.arange(row_begin, row_end) - 0.5) * pitch
+    pos = np.zeros((row_end - row_begin, width, 3))
+    pos[..., 0] = cols[None, :]
+    pos[..., 1] = rows[:, None]
+    return pos
+
+
+def load_capture(folder):
+    """Parse and check ``folder/capture.json`` (images are checked when opened)."""
+    path, doc = _load_json(folder, "capture")
+    folder = path.parent
+    width = _require(doc, path, "width", "positive_int")
+    height = _require(doc, path, "height", "positive_int")
+    pitch = float(_require(doc, path, "pixel_pitch_m", "positive"))
+    ior = float(doc.get("ior", 1.55))
+    if not (np.isfinite(ior) and ior > 1.0):
+        raise FormatError(f"{path}: 'ior' must be a number above 1, got {doc.get('ior')!r}")
+    values = _require(doc, path, "values")
+    if values not in ("brdf", "radiance"):
+        raise FormatError(f"{path}: 'values' must be \"brdf\" or \"radiance\", got {values!r}")
+    camera = _require(doc, path, "camera")
+    if not isinstance(camera, dict) or camera.get("type") not in ("orthographic", "pinhole"):
+        raise FormatError(f"{path}: 'camera' must be {{\"type\": \"orthographic\"}} or {{\"type\": \"pinhole\", \"position_m\": [x, y, z]}}")
+    if camera["type"] == "pinhole":
+        position = _vector(camera.get("position_m"), path, "camera 'position_m'")
+        if position[2] <= 0:
+            raise FormatError(f"{path}: pinhole camera must be above the sample (position_m z > 0)")
+    raw_lights = _require(doc, path, "lights")
+    if not isinstance(raw_lights, list) or len(raw_lights) < 6:
+        raise FormatError(f"{path}: 'lights' must list at least 6 lights, got {len(raw_lights) if isinstance(raw_lights, list) else raw_lights!r}")
+    lights = []
+    for index, raw in enumerate(raw_lights):
+        where = f"light {index}"
+        if not isinstance(raw, dict) or not isinstance(raw.get("file"), str):
+            raise FormatError(f"{path}: {where} needs a 'file'")
+        if "position_m" in raw:
+            position = _vector(raw["position_m"], path, f"{where} 'position_m'")
+            if position[2] <= 0:
+                raise FormatError(f"{path}: {where} is not above the sample (position_m z <= 0)")
+            if "intensity" not in raw:
+                raise FormatError(f"{path}: {where} has 'position_m' but no 'intensity'")
+            lights.append(Light(raw["file"], position_m=position,
+                                intensity=_vector(raw["intensity"], path, f"{where} 'intensity'")))
+        elif "direction" in raw:
+            direction = _vector(raw["direction"], path, f"{where} 'direction'")
+            norm = np.linalg.norm(direction)
+            if norm == 0 or direction[2] <= 0:
+                raise FormatError(f"{path}: {where} 'direction' must point above the sample")
+            irradiance = None
+            if values == "radiance":
+                if "irradiance" not in raw:
+                    raise FormatError(f"{path}: {where} is distant in a radiance capture but has no 'irradiance'")
+                irradiance = _vector(raw["irradiance"], path, f"{where} 'irradiance'")
+            lights.append(Light(raw["file"], direction=direction / norm, irradiance=irradiance))
+        else:
+            raise FormatError(f"{path}: {where} needs 'direction' or 'position_m'")
+    mask = doc.get("mask")
+    known = {"format", "version", "width", "height", "pixel_pitch_m", "ior", "values", "camera", "lights", "mask"}
+    extra = {k: v for k, v in doc.items() if k not in known}
+    return Capture(folder, width, height, pitch, ior, values, camera, lights, mask, extra)
+
+
+def write_capture_json(capture, folder):
+    (Path(folder) / "capture.json").write_text(json.dumps(capture.to_json(), indent=1) + "\n")
+
+
+# --------------------------------------------------------------------------- maps
+
+@dataclasses.dataclass
+class WoodMaps:
+    """The four parameter maps of SPEC section 4, plus optional extra maps.
+
+    diffuse, fiber_color, fiber_direction: (height, width, 3); highlight_width: (height, width).
+    extra: name -> (height, width[, c]) array, written as ``<name>.exr``.
+    """
+    diffuse: np.ndarray
+    fiber_color: np.ndarray
+    fiber_direction: np.ndarray
+    highlight_width: np.ndarray
+    pixel_pitch_m: float = 1e-5
+    ior: float = 1.55
+    extra: dict = dataclasses.field(default_factory=dict)
+    info: dict = dataclasses.field(default_factory=dict)
+
+    @property
+    def height(self):
+        return self.diffuse.shape[0]
+
+    @property
+    def width(self):
+        return self.diffuse.shape[1]
+
+    def crop(self, rows, cols):
+        """A sub-rectangle (slices) of every map."""
+        return dataclasses.replace(
+            self, diffuse=self.diffuse[rows, cols], fiber_color=self.fiber_color[rows, cols],
+            fiber_direction=self.fiber_direction[rows, cols],
+            highlight_width=self.highlight_width[rows, cols],
+            extra={k: v[rows, cols] for k, v in self.extra.items()})
+
+
+def write_maps(maps, folder, previews=True, extra_files=None):
+    """Write a maps folder atomically. extra_files: name -> callable(staging_folder)."""
+    for name in MAP_NAMES:
+        array = getattr(maps, name)
+        if not np.isfinite(array).all():
+            raise FormatError(f"{folder}: refusing to write map {name!r} with NaN or Inf values")
+    with atomic_folder(folder) as staging:
+        entries = {}
+        for name in MAP_NAMES:
+            write_image(staging / f"{name}.exr", getattr(maps, name), dtype="float")
+            entries[name] = f"{name}.exr"
+        for name, array in maps.extra.items():
+            write_image(staging / f"{name}.exr", array, dtype="float")
+            entries[name] = f"{name}.exr"
+        doc = {"format": MAPS_FORMAT, "version": FORMAT_VERSION,
+               "width": maps.width, "height": maps.height,
+               "pixel_pitch_m": maps.pixel_pitch_m, "ior": maps.ior, "maps": entries}
+        doc.update(maps.info)
+        (staging / "maps.json").write_text(json.dumps(doc, indent=1) + "\n")
+        if previews:
+            from . import preview
+            preview.write_previews(maps, staging / "preview")
+        for writer in (extra_files or {}).values():
+            writer(staging)
+    return Path(folder)
+
+
+def load_maps(folder):
+    """Read and check a maps folder (SPEC section 4) into :class:`WoodMaps`."""
+    path, doc = _load_json(folder, "maps")
+    folder = path.parent
+    width = _require(doc, path, "width", "positive_int")
+    height = _require(doc, path, "height", "positive_int")
+    pitch = float(doc.get("pixel_pitch_m", 1e-5))
+    ior = float(doc.get("ior", 1.55))
+    entries = _require(doc, path, "maps")
+    if not isinstance(entries, dict):
+        raise FormatError(f"{path}: 'maps' must be an object of map name -> file")
+    arrays = {}
+    for name in MAP_NAMES:
+        if name not in entries:
+            raise FormatError(f"{path}: 'maps' has no {name!r}")
+        channels = (("R", "G", "B"),) if MAP_CHANNELS[name] == 3 else (("Y",), ("R",))
+        arrays[name] = read_image(folder / entries[name], channels, size=(width, height))
+    arrays["highlight_width"] = arrays["highlight_width"][..., 0]
+    if (arrays["highlight_width"] <= 0).any():
+        raise FormatError(f"{folder / entries['highlight_width']}: highlight width must be positive everywhere")
+    norm = np.linalg.norm(arrays["fiber_direction"], axis=-1)
+    if (np.abs(norm - 1.0) > 1e-2).any():
+        raise FormatError(f"{folder / entries['fiber_direction']}: fiber directions are not unit vectors")
+    arrays["fiber_direction"] = arrays["fiber_direction"] / norm[..., None]
+    extra = {}
+    for name, file in entries.items():
+        if name in MAP_NAMES:
+            continue
+        try:
+            image = read_image(folder / file, (("R", "G", "B"), ("Y",), ("R",)), size=(width, height))
+        except FormatError:
+            continue  # extra maps are optional; a reader may ignore them
+        extra[name] = image[..., 0] if image.shape[-1] == 1 else image
+    known = {"format", "version", "width", "height", "pixel_pitch_m", "ior", "maps"}
+    info = {k: v for k, v in doc.items() if k not in known}
+    return WoodMaps(pixel_pitch_m=pitch, ior=ior, extra=extra, info=info, **arrays)

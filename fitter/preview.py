@@ -1,0 +1,59 @@
+"""Preview PNGs of a maps folder: colours tone-mapped to sRGB, fiber direction as a
+colour wheel, highlight width in false colour."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from . import formats
+
+
+def linear_to_srgb8(rgb, exposure=1.0):
+    """Linear RGB -> 8-bit sRGB with a soft shoulder (values above 1 roll off)."""
+    x = np.maximum(np.asarray(rgb, dtype=np.float64) * exposure, 0.0)
+    x = x / (1.0 + 0.15 * np.maximum(x - 0.8, 0.0))   # gentle shoulder above 0.8
+    x = np.clip(x, 0.0, 1.0)
+    srgb = np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055)
+    return np.round(srgb * 255).astype(np.uint8)
+
+
+def hsv_to_rgb(h, s, v):
+    """h, s, v in [0, 1], arrays of one shape -> (..., 3)."""
+    i = np.floor(h * 6.0).astype(int) % 6
+    f = h * 6.0 - np.floor(h * 6.0)
+    p, q, t = v * (1 - s), v * (1 - s * f), v * (1 - s * (1 - f))
+    choices = [np.stack(c, -1) for c in ((v, t, p), (q, v, p), (p, v, t), (p, q, v), (t, p, v), (v, p, q))]
+    return np.choose(i[..., None], choices)
+
+
+def fiber_wheel(fiber_direction):
+    """Axis azimuth (mod 180 degrees) as hue, elevation as darkening: (..., 3) in [0, 1]."""
+    u = np.asarray(fiber_direction, dtype=np.float64)
+    hue = (np.arctan2(u[..., 1], u[..., 0]) % np.pi) / np.pi
+    elevation = np.arcsin(np.clip(np.abs(u[..., 2]), 0, 1))
+    value = 1.0 - 0.7 * np.clip(elevation / np.radians(45), 0, 1)
+    return hsv_to_rgb(hue, np.full_like(hue, 0.85), value)
+
+
+def false_colour(values, lo, hi):
+    """A perceptually ordered blue-green-yellow ramp (viridis-like) of values in [lo, hi]."""
+    stops = np.array([[0.267, 0.005, 0.329], [0.229, 0.322, 0.546], [0.128, 0.567, 0.551],
+                      [0.369, 0.789, 0.383], [0.993, 0.906, 0.144]])
+    t = np.clip((np.asarray(values, dtype=np.float64) - lo) / max(hi - lo, 1e-12), 0, 1) * (len(stops) - 1)
+    i = np.minimum(np.floor(t).astype(int), len(stops) - 2)
+    f = (t - i)[..., None]
+    return stops[i] * (1 - f) + stops[i + 1] * f
+
+
+def write_previews(maps, folder):
+    """Write diffuse.png, fiber_color.png, fiber_direction.png, highlight_width.png into ``folder``."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    fiber_peak = float(np.quantile(maps.fiber_color, 0.99)) or 1.0
+    formats.write_image(folder / "diffuse.png", linear_to_srgb8(maps.diffuse))
+    formats.write_image(folder / "fiber_color.png", linear_to_srgb8(maps.fiber_color, 0.9 / fiber_peak))
+    formats.write_image(folder / "fiber_direction.png", np.round(fiber_wheel(maps.fiber_direction) * 255).astype(np.uint8))
+    formats.write_image(folder / "highlight_width.png",
+                        np.round(false_colour(maps.highlight_width, 0.0, 0.35) * 255).astype(np.uint8))
+    return folder

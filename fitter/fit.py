@@ -29,7 +29,7 @@ class FitOptions:
     irls_iterations: int = 10         # thesis: at most 10 IRLS steps
     irls_tolerance: float = 0.01      # thesis: stop within 1% of the signal
     baseline_percentile: float = 6.0  # thesis: subtract the 6th percentile
-    azimuth_samples: int = 720        # fold positions over 180 degrees (0.25 deg)
+    azimuth_samples: int = 0          # fold axes over 180 degrees (0: twice the ring's lights)
     axis_penalty: float = 0.5         # weight of the high-intensity penalty on fold axes
     chunk_pixels: int = 32768         # pixels per row band (memory bound)
     subtract_coat: bool = True        # remove the (tiny) GGX coat before fitting
@@ -104,114 +104,191 @@ def resample_ring(azimuths):
         t = 0.0 if span <= 0 else (theta - rel_ext[j]) / span
         matrix[k, order[j]] += 1 - t
         matrix[k, order[j1]] += t
-        mask[k] = 1.0 if span <= 1.6 * spacing else 0.0
+        on_light = t < 1e-6 or t > 1 - 1e-6
+        mask[k] = 1.0 if span <= 1.6 * spacing or on_light else 0.0
     return matrix, mask, g0
 
 
-def _shifted_irfft(spectrum, length, shift, n):
-    """Fourier-interpolate a period-``n`` sequence with rfft ``spectrum`` at s = shift + j n / length."""
-    spectrum = spectrum.copy()
-    if n % 2 == 0:
-        spectrum[..., -1] *= 0.5
-    freq = np.arange(spectrum.shape[-1])
-    spectrum = spectrum * np.exp(2j * np.pi * freq * shift / n)
-    return np.fft.irfft(spectrum, n=length, axis=-1) * (length / n)
+class RingTransform:
+    """DFT matrices of one ring's even grid, so that the per-pixel transforms of a
+    band are float32 matrix products (much faster than many short FFTs).
+
+    forward: (N, 2F) real, z @ forward = [Re Z, Im Z]; ``evaluate(x, positions)``
+    gives the period-N sequence with spectrum x = [Re, Im] at fractional grid
+    positions (band-limited interpolation).
+    """
+
+    def __init__(self, n):
+        self.n = n
+        self.freq = np.arange(n // 2 + 1)
+        angle = 2 * np.pi * np.outer(np.arange(n), self.freq) / n
+        self.forward = np.concatenate([np.cos(angle), -np.sin(angle)], axis=1).astype(np.float32)
+        self.weight = np.full(len(self.freq), 2.0)
+        self.weight[0] = 1.0
+        if n % 2 == 0:
+            self.weight[-1] = 1.0
+        self._inverse = {}
+
+    def inverse(self, positions):
+        key = (len(positions), float(positions[0]), float(positions[-1]))
+        if key not in self._inverse:
+            angle = 2 * np.pi * np.outer(self.freq, positions) / self.n
+            w = (self.weight / self.n)[:, None]
+            self._inverse[key] = np.concatenate([w * np.cos(angle), -w * np.sin(angle)], axis=0).astype(np.float32)
+        return self._inverse[key]
+
+    def spectrum(self, z):
+        """[Re, Im] (P, 2F) of real rows z (P, N)."""
+        return z @ self.forward
+
+    def evaluate(self, spectrum, positions):
+        return spectrum @ self.inverse(positions)
+
+    def derivatives(self, spectrum, s):
+        """d/ds and d^2/ds^2 of the sequence at per-pixel positions s (P,)."""
+        f = len(self.freq)
+        omega = (2 * np.pi * self.freq / self.n).astype(np.float32)
+        angle = omega[None, :] * s.astype(np.float32)[:, None]
+        cos, sin = np.cos(angle), np.sin(angle)
+        re, im = spectrum[:, :f] * (self.weight / self.n), spectrum[:, f:] * (self.weight / self.n)
+        # value = sum re cos - im sin
+        first = np.sum((-re * sin - im * cos) * omega, axis=-1)
+        second = np.sum((-re * cos + im * sin) * omega * omega, axis=-1)
+        return first.astype(np.float64), second.astype(np.float64)
 
 
-def symmetry_scores(grey, rings, samples=720, penalty=0.5):
-    """Fold score of every axis azimuth phi_j = j pi / samples (lower is more symmetric).
+def _complex_product(x, y):
+    """[Re, Im] halves of x and y (..., 2F) -> their product, same layout."""
+    f = x.shape[-1] // 2
+    xr, xi, yr, yi = x[..., :f], x[..., f:], y[..., :f], y[..., f:]
+    return np.concatenate([xr * yr - xi * yi, xr * yi + xi * yr], axis=-1)
+
+
+def _gather_or_resample(grey, indices, matrix):
+    """The ring's grey signal on its even grid: (P, N). A permutation is a gather."""
+    if np.all((matrix == 0) | (matrix == 1)) and np.all(matrix.sum(axis=1) == 1) and matrix.shape[0] == matrix.shape[1]:
+        return grey[:, indices[np.argmax(matrix, axis=1)]]
+    return grey[:, indices] @ matrix.T.astype(grey.dtype)
+
+
+def symmetry_axis(grey, rings, samples=0, penalty=0.5, newton_steps=2):
+    """The fold axis (fiber azimuth, radians in [0, pi)) of every pixel's orbit signal.
 
     grey: (P, n) grey orbit signal; rings: list of (indices, resample matrix,
-    mask, g0). The mirror of a light at azimuth t across the axis phi is at
-    2 phi - t, so all fold positions are one circular self-convolution,
-    computed at once by FFT and evaluated between samples by Fourier
-    interpolation (thesis: "supersampling ... to resolve a more precise axis").
-    Returns (P, samples) float32.
+    mask, g0, RingTransform). The mirror of a light at azimuth t across the
+    axis phi is at 2 phi - t, so the fold scores of all axes are one circular
+    self-convolution, computed at once in the Fourier domain:
+    sum_k m_k m_{s-k} (z_k - z_{s-k})^2 = 2 (m z^2 * m)(s) - 2 (m z * m z)(s).
+    They are evaluated on a grid of ``samples`` axes (default: twice the
+    ring's grid), scaled by the thesis's penalty on axes through high
+    intensity, and the best one is refined between grid points by a parabola
+    and Newton steps on the Fourier series (the thesis supersamples and
+    bisects). Scores of several rings add.
     """
+    samples = samples or 2 * max(len(r[2]) for r in rings)
+    axes = np.arange(samples) * (np.pi / samples)
     total = np.zeros((grey.shape[0], samples), np.float32)
-    for indices, matrix, mask, g0 in rings:
+    series = []
+    for indices, matrix, mask, g0, dft in rings:
         n = len(mask)
-        z = grey[:, indices] @ matrix.T.astype(grey.dtype)                 # (P, N)
-        mz = mask * z
-        a_hat = np.fft.rfft(mz, axis=-1)
-        b_hat = np.fft.rfft(mz * z, axis=-1)
-        m_hat = np.fft.rfft(mask)
-        shift = -g0 * n / np.pi
-        fold = 2 * _shifted_irfft(b_hat * m_hat, samples, shift, n) - 2 * _shifted_irfft(a_hat * a_hat, samples, shift, n)
-        overlap = np.maximum(_shifted_irfft(m_hat * m_hat, samples, shift, n), 0.5)
-        energy = np.sum(mz * z, axis=-1, keepdims=True) / mask.sum()
-        mean = np.sum(mz, axis=-1, keepdims=True) / mask.sum()
+        z = _gather_or_resample(grey, indices, matrix)                       # (P, N)
+        mz = z * mask.astype(np.float32)
+        a_hat = dft.spectrum(mz)
+        b_hat = dft.spectrum(mz * z)
+        m_hat = dft.spectrum(mask[None].astype(np.float32))
+        count = float(mask.sum())
+        mean = a_hat[:, :1] / count
+        energy = b_hat[:, :1] / count
         variance = np.maximum(energy - mean ** 2, 1e-12 + 1e-6 * energy)
-        score = np.maximum(fold, 0) / overlap / variance
+        fold_hat = (2 * _complex_product(b_hat, m_hat) - 2 * _complex_product(a_hat, a_hat)) / variance
+        positions = (axes - g0) * n / np.pi          # axis phi sits at grid position (phi - g0) n / pi
+        overlap = np.maximum(dft.evaluate(_complex_product(m_hat, m_hat), positions), 0.5)
+        score = np.maximum(dft.evaluate(fold_hat, positions), 0) / overlap
         # Thesis: penalise axes through high intensity (a planar fiber's two peaks
         # give a second symmetry axis 90 degrees away, through both peaks).
-        z_line = _shifted_irfft(np.fft.rfft(z, axis=-1), 2 * samples, -g0 * n / (2 * np.pi), n)
+        z_hat = a_hat if count == n else dft.spectrum(z)
+        line = np.concatenate([axes, axes + np.pi])
+        z_line = dft.evaluate(z_hat, (line - g0) * n / (2 * np.pi))
         on_axis = z_line[:, :samples] + z_line[:, samples:]
         lo, hi = z.min(axis=-1, keepdims=True), z.max(axis=-1, keepdims=True)
         weight = 1.0 + penalty * np.clip((on_axis - 2 * lo) / np.maximum(2 * (hi - lo), 1e-12), 0, 1)
-        total += ((score + 0.02) * weight).astype(np.float32)
-    return total
-
-
-def best_axes(scores, count=2):
-    """Azimuths (P, count) of the lowest local minima of the circular fold score, refined
-    by a parabola through each minimum and its neighbours."""
-    samples = scores.shape[-1]
-    left, right = np.roll(scores, 1, axis=-1), np.roll(scores, -1, axis=-1)
-    is_min = (scores <= left) & (scores < right)
-    ranked = np.where(is_min, scores, np.inf)
-    picks = np.argsort(ranked, axis=-1)[:, :count]
-    rows = np.arange(scores.shape[0])[:, None]
-    # Pixels with fewer minima than ``count`` reuse their best one.
-    valid = np.isfinite(ranked[rows, picks])
-    picks = np.where(valid, picks, picks[:, :1])
-    s0, s1, s2 = scores[rows, (picks - 1) % samples], scores[rows, picks], scores[rows, (picks + 1) % samples]
+        total += (score + 0.02) * weight
+        series.append((fold_hat / float(np.mean(overlap)), g0, n, dft))
+    rows = np.arange(grey.shape[0])
+    pick = np.argmin(total, axis=-1)
+    s0, s1, s2 = total[rows, (pick - 1) % samples], total[rows, pick], total[rows, (pick + 1) % samples]
     curvature = s0 - 2 * s1 + s2
     offset = np.where(curvature > 1e-12, 0.5 * (s0 - s2) / np.maximum(curvature, 1e-12), 0.0)
-    return (picks + np.clip(offset, -0.5, 0.5)) * (np.pi / samples)
+    step = np.pi / samples
+    start = (pick + np.clip(offset, -0.5, 0.5)) * step
+    azimuth = start.astype(np.float64)
+    for _ in range(newton_steps):
+        first = np.zeros_like(azimuth)
+        second = np.zeros_like(azimuth)
+        for spectrum, g0, n, dft in series:
+            d1, d2 = dft.derivatives(spectrum, (azimuth - g0) * n / np.pi)
+            first += d1 * (n / np.pi)
+            second += d2 * (n / np.pi) ** 2
+        move = np.where(second > 0, -first / np.where(second > 0, second, 1.0), 0.0)
+        azimuth = np.clip(azimuth + np.clip(move, -step, step), start - step, start + step)
+    return azimuth % np.pi
 
 
 # --------------------------------------------------------------------------- IRLS Gaussian (Guo 2011)
 
-def irls_gaussian(x, y, iterations=10, tolerance=0.01, kappa=-1e-3):
+def irls_gaussian(x, y, iterations=10, tolerance=0.01, kappa=-1e-3, keep=40):
     """Fit y ~ A exp(-(x - mu)^2 / (2 sigma^2)) by Guo's iteratively reweighted
     log-parabola fit: weights y^2 first, then the previous fit's values squared;
     c < 0 enforced by re-solving with c = kappa; at most ``iterations`` steps,
-    stopping once the fit is within ``tolerance`` of the signal (thesis 3.4).
+    stopping once the fit is within ``tolerance`` of the signal or the
+    parabola stops changing (thesis 3.4).
 
     x, y: (P, n) (y already baseline-subtracted; values <= 0 carry no weight).
+    Only the ``keep`` brightest samples of each pixel enter the sums: with
+    weights y^2 the others weigh nothing (a 1e-2 smaller value weighs 1e-4).
     Returns mu, sigma, amplitude (P,) and the number of steps taken (P,).
     """
+    pixels = x.shape[0]
+    if keep and x.shape[1] > keep:
+        top = np.argpartition(-y, keep - 1, axis=-1)[:, :keep]
+        x = np.take_along_axis(x, top, axis=-1)
+        y = np.take_along_axis(y, top, axis=-1)
     positive = y > 1e-6 * np.maximum(y.max(axis=-1, keepdims=True), 1e-30)
+    y = np.where(positive, y, 0.0).astype(x.dtype)
     log_y = np.log(np.where(positive, y, 1.0))
-    weight = np.where(positive, y, 0.0) ** 2
-    powers = [np.ones_like(x), x, x * x, x * x * x, x * x * x * x]
-    coef = np.zeros((x.shape[0], 3), dtype=np.float64)
-    steps = np.zeros(x.shape[0], np.int32)
-    active = np.ones(x.shape[0], bool)
-    y_norm = np.sqrt(np.sum(np.where(positive, y, 0.0) ** 2, axis=-1)) + 1e-30
+    weight = y * y
+    coef = np.zeros((pixels, 3))
+    steps = np.zeros(pixels, np.int32)
+    active = np.arange(pixels)
+    y_norm = np.sqrt(np.sum(y * y, axis=-1, dtype=np.float64)) + 1e-30
     for _ in range(iterations):
-        s = [np.sum(weight * p, axis=-1, dtype=np.float64) for p in powers]
-        t = [np.sum(weight * log_y * p, axis=-1, dtype=np.float64) for p in powers[:3]]
+        xa, wa, la = x[active], weight[active], log_y[active]
+        x2 = xa * xa
+        wx, wx2 = wa * xa, wa * x2
+        s = [np.sum(v, axis=-1, dtype=np.float64) for v in (wa, wx, wx2, wx2 * xa, wx2 * x2)]
+        t = [np.sum(v * la, axis=-1, dtype=np.float64) for v in (wa, wx, wx2)]
         normal = np.stack([np.stack(s[0:3], -1), np.stack(s[1:4], -1), np.stack(s[2:5], -1)], -2)
-        rhs = np.stack(t, -1)
-        normal = normal + np.eye(3) * (1e-9 * (s[0] + s[4]))[:, None, None]
-        solution = np.linalg.solve(normal, rhs[..., None])[..., 0]
+        normal = normal + np.eye(3) * (1e-9 * (s[0] + s[4]) + 1e-300)[:, None, None]
+        solution = np.linalg.solve(normal, np.stack(t, -1)[..., None])[..., 0]
         # c >= 0 would be a non-physical (negative) width: fix c = kappa, solve for a, b.
-        bad = solution[:, 2] >= 0
+        bad = ~(solution[:, 2] < 0)
         if bad.any():
             n2 = np.stack([np.stack(s[0:2], -1), np.stack(s[1:3], -1)], -2)[bad]
             r2 = np.stack([t[0] - kappa * s[2], t[1] - kappa * s[3]], -1)[bad]
-            n2 = n2 + np.eye(2) * (1e-9 * (s[0][bad] + s[2][bad]))[:, None, None]
+            n2 = n2 + np.eye(2) * (1e-9 * (s[0][bad] + s[2][bad]) + 1e-300)[:, None, None]
             ab = np.linalg.solve(n2, r2[..., None])[..., 0]
             solution[bad] = np.concatenate([ab, np.full((bad.sum(), 1), kappa)], -1)
-        coef = np.where(active[:, None], solution, coef)
-        steps += active
-        fitted = np.exp(np.clip(coef[:, :1] + coef[:, 1:2] * x + coef[:, 2:3] * x * x, -80, 80)).astype(x.dtype)
-        residual = np.sqrt(np.sum(np.where(positive, fitted - y, 0.0) ** 2, axis=-1)) / y_norm
-        active &= residual >= tolerance
-        weight = np.where(positive, fitted, 0.0) ** 2
-        if not active.any():
+        change = np.max(np.abs(solution - coef[active]) / (np.abs(solution) + 1e-3), axis=-1)
+        coef[active] = solution
+        steps[active] += 1
+        exponent = solution[:, :1] + solution[:, 1:2] * xa + solution[:, 2:3] * x2
+        fitted = np.exp(np.clip(exponent, -80, 80)).astype(x.dtype)
+        fitted = np.where(positive[active], fitted, 0.0)
+        residual = np.sqrt(np.sum((fitted - y[active]) ** 2, axis=-1, dtype=np.float64)) / y_norm[active]
+        weight[active] = fitted * fitted
+        done = (residual < tolerance) | (change < 1e-3)
+        active = active[~done]
+        if active.size == 0:
             break
     a, b, c = coef[:, 0], coef[:, 1], coef[:, 2]
     mu = -b / (2 * c)
@@ -222,30 +299,46 @@ def irls_gaussian(x, y, iterations=10, tolerance=0.01, kappa=-1e-3):
 
 # --------------------------------------------------------------------------- colours
 
-def solve_colours(signal, diffuse_basis, fiber_basis):
+def signal_energy(signal):
+    """Sum over lights of signal^2 per channel: (P, n, 3) -> (P, 3) float64."""
+    return np.einsum("pnc,pnc->pc", signal, signal, dtype=np.float64)
+
+
+def _project(basis, signal):
+    """sum_j basis_j signal_jc: (P or 1, n), (P, n, 3) -> (P, 3) float64."""
+    if basis.shape[0] == 1:
+        return (basis[0] @ signal.transpose(1, 0, 2).reshape(signal.shape[1], -1)).reshape(-1, 3).astype(np.float64)
+    return np.matmul(basis[:, None, :], signal)[:, 0, :].astype(np.float64)
+
+
+def solve_colours(signal, diffuse_basis, fiber_basis, energy=None, ridge=1e-4):
     """Non-negative least squares for k_d and k_f per channel (thesis FitColor).
 
     signal: (P, n, 3); diffuse_basis, fiber_basis: (P or 1, n) with
-    signal ~ k_d * diffuse_basis + k_f * fiber_basis. Returns k_d, k_f (P, 3)
-    and the residual sum of squares (P,).
+    signal ~ k_d * diffuse_basis + k_f * fiber_basis; energy: signal_energy(signal).
+    A tiny ridge on k_f keeps it at zero where the lobe misses every light
+    (matte wood: the fiber colour is then unobservable). Returns k_d, k_f
+    (P, 3) float32 and the residual sum of squares (P,) over lights and channels.
     """
-    d, f = np.broadcast_arrays(diffuse_basis, fiber_basis)
-    dd = np.sum(d * d, axis=-1, dtype=np.float64)[:, None]
-    ff = np.sum(f * f, axis=-1, dtype=np.float64)[:, None] + 1e-30
-    df = np.sum(d * f, axis=-1, dtype=np.float64)[:, None]
-    dy = np.einsum("pn,pnc->pc", d, signal, dtype=np.float64) if d.shape[0] == signal.shape[0] else np.einsum("n,pnc->pc", d[0], signal)
-    fy = np.einsum("pn,pnc->pc", f, signal)
-    det = np.maximum(dd * ff - df * df, 1e-30 * dd * ff)
+    pixels = signal.shape[0]
+    energy = signal_energy(signal) if energy is None else energy
+    d = diffuse_basis
+    dd = np.broadcast_to(np.sum(d.astype(np.float64) ** 2, axis=-1), (pixels,))[:, None]
+    ff = np.sum(fiber_basis.astype(np.float64) ** 2, axis=-1)[:, None] + ridge * dd + 1e-30
+    df = np.broadcast_to(np.sum(d * fiber_basis, axis=-1, dtype=np.float64), (pixels,))[:, None]
+    dy = _project(d, signal)
+    fy = _project(fiber_basis, signal)
+    det = np.maximum(dd * ff - df * df, 1e-12 * dd * ff)
     k_d = (ff * dy - df * fy) / det
     k_f = (dd * fy - df * dy) / det
     only_f = k_d < 0
     only_d = k_f < 0
-    k_d = np.where(only_f, 0.0, np.where(only_d, dy / np.maximum(dd, 1e-30), k_d))
+    k_d = np.where(only_f, 0.0, np.where(only_d, dy / dd, k_d))
     k_f = np.where(only_d, 0.0, np.where(only_f, fy / ff, k_f))
     k_d, k_f = np.maximum(k_d, 0.0), np.maximum(k_f, 0.0)
-    predicted = k_d[:, None, :] * d[..., None] + k_f[:, None, :] * f[..., None]
-    rss = np.sum((signal - predicted) ** 2, axis=(-1, -2))
-    return k_d.astype(np.float32), k_f.astype(np.float32), rss
+    # |y - k_d d - k_f f|^2 from the moments, without forming the prediction.
+    rss = energy - 2 * (k_d * dy + k_f * fy) + k_d * k_d * dd + 2 * k_d * k_f * df + k_f * k_f * (ff - ridge * dd)
+    return k_d.astype(np.float32), k_f.astype(np.float32), np.maximum(rss.sum(-1), 0.0)
 
 
 # --------------------------------------------------------------------------- the fiber lobe and its derivatives
@@ -258,9 +351,10 @@ def lobe_and_gradient(s_in, s_out, azimuth, elevation, log_beta, gradient=True):
     Returns lobe (P, n) and, with ``gradient``, d lobe / d(azimuth, elevation,
     log_beta) as (P, n, 3). Also returns psi_h (P, n).
     """
-    ca, sa = np.cos(azimuth)[:, None], np.sin(azimuth)[:, None]
-    ce, se = np.cos(elevation)[:, None], np.sin(elevation)[:, None]
-    beta = np.exp(log_beta)[:, None]
+    dtype = s_in.dtype
+    ca, sa = np.cos(azimuth).astype(dtype)[:, None], np.sin(azimuth).astype(dtype)[:, None]
+    ce, se = np.cos(elevation).astype(dtype)[:, None], np.sin(elevation).astype(dtype)[:, None]
+    beta = np.exp(log_beta).astype(dtype)[:, None]
     # u = (ce ca, ce sa, se); du/daz = (-ce sa, ce ca, 0); du/del = (-se ca, -se sa, ce)
     hx_i = s_in[..., 0] * ca + s_in[..., 1] * sa          # s . (ca, sa, 0)
     vx_i = -s_in[..., 0] * sa + s_in[..., 1] * ca         # s . (-sa, ca, 0)
@@ -275,7 +369,7 @@ def lobe_and_gradient(s_in, s_out, azimuth, elevation, log_beta, gradient=True):
     psi_h, psi_d = psi_o + psi_i, psi_o - psi_i
     half_d = 0.5 * psi_d
     cos_half = np.cos(half_d)
-    lobe = np.exp(-0.5 * (psi_h / beta) ** 2) / (beta * model.SQRT_2PI) / (cos_half * cos_half)
+    lobe = np.exp(-0.5 * (psi_h / beta) ** 2) / ((beta * dtype.type(model.SQRT_2PI)) * (cos_half * cos_half))
     if not gradient:
         return lobe, None, psi_h
     inv_i = 1.0 / np.sqrt(1.0 - a_i * a_i)
@@ -288,7 +382,10 @@ def lobe_and_gradient(s_in, s_out, azimuth, elevation, log_beta, gradient=True):
     d_az = k_h * (dpsi_o_daz + dpsi_i_daz) + k_d * (dpsi_o_daz - dpsi_i_daz)
     d_el = k_h * (dpsi_o_del + dpsi_i_del) + k_d * (dpsi_o_del - dpsi_i_del)
     d_lb = (psi_h / beta) ** 2 - 1.0
-    grad = lobe[..., None] * np.stack([d_az, d_el, d_lb], axis=-1)
+    grad = np.empty(lobe.shape + (3,), dtype)
+    np.multiply(lobe, d_az, out=grad[..., 0])
+    np.multiply(lobe, d_el, out=grad[..., 1])
+    np.multiply(lobe, d_lb, out=grad[..., 2])
     return lobe, grad, psi_h
 
 
@@ -309,18 +406,18 @@ class BandResult:
 
 def fit_band(signal, geom, ior, rings, options):
     """Fit P pixels. signal: (P, n, 3) BRDF values; geom: OrbitGeometry. Returns BandResult."""
-    pixels = signal.shape[0]
     s_in, s_out = geom.refracted(ior)
-    t_io = geom.transmittance(ior)                                   # (P or 1, n)
+    t_io = geom.transmittance(ior).astype(np.float32)                # (P or 1, n)
     diffuse_basis = (t_io / np.pi).astype(np.float32)
     grey = signal.mean(axis=-1)
+    energy = signal_energy(signal)
 
-    # Thesis lines 7-11: the fold axis (fiber azimuth), two best candidates.
-    scores = symmetry_scores(grey, rings, options.azimuth_samples, options.axis_penalty)
-    candidates = best_axes(scores, 2)
-    candidates = np.concatenate([candidates, (candidates[:, :1] + np.pi / 2)], axis=-1)
+    # Thesis lines 7-11: the fold axis (fiber azimuth). The best axis and the one
+    # 90 degrees away (a planar fiber's second symmetry) are both carried on.
+    best_axis = symmetry_axis(grey, rings, options.azimuth_samples, options.axis_penalty)
+    candidates = [best_axis, best_axis + np.pi / 2]
 
-    # Thesis lines 12-16 per candidate: project, IRLS, elevation, colours; keep the best fit.
+    # Thesis lines 12-16 per candidate: project, IRLS, elevation, colours; keep the better fit.
     k = max(1, int(round(options.baseline_percentile / 100 * (grey.shape[1] - 1))))
     baseline = np.partition(grey, k, axis=-1)[:, k:k + 1]
     y = grey - baseline
@@ -328,9 +425,8 @@ def fit_band(signal, geom, ior, rings, options):
     sy = s_in[..., 1] + s_out[:, None, 1]
     q = np.broadcast_to(s_in[..., 2] + s_out[:, None, 2], grey.shape).mean(axis=-1)
     best = None
-    for c in range(candidates.shape[1]):
-        azimuth = candidates[:, c]
-        x = (sx * np.cos(azimuth)[:, None] + sy * np.sin(azimuth)[:, None]).astype(np.float32)
+    for azimuth in candidates:
+        x = sx * np.cos(azimuth).astype(np.float32)[:, None] + sy * np.sin(azimuth).astype(np.float32)[:, None]
         mu, sigma, amplitude, steps = irls_gaussian(x, y, options.irls_iterations, options.irls_tolerance)
         # psi_h ~ cos(el) (x + q tan(el)): the peak sits at x = -q tan(el), width sigma = beta / cos(el).
         elevation = np.clip(np.arctan2(-mu, q), -ELEVATION_LIMIT, ELEVATION_LIMIT)
@@ -338,7 +434,7 @@ def fit_band(signal, geom, ior, rings, options):
         bad = ~np.isfinite(elevation) | ~np.isfinite(beta)
         elevation, beta = np.where(bad, 0.0, elevation), np.where(bad, 0.2, beta)
         lobe, _, _ = lobe_and_gradient(s_in, s_out, azimuth, elevation, np.log(beta), gradient=False)
-        k_d, k_f, rss = solve_colours(signal, diffuse_basis, (t_io * lobe).astype(np.float32))
+        k_d, k_f, rss = solve_colours(signal, diffuse_basis, t_io * lobe, energy)
         trial = dict(azimuth=azimuth, elevation=elevation, log_beta=np.log(beta), k_d=k_d, k_f=k_f, rss=rss, steps=steps)
         if best is None:
             best = trial
@@ -348,9 +444,9 @@ def fit_band(signal, geom, ior, rings, options):
 
     params = np.stack([best["azimuth"], best["elevation"], best["log_beta"]], -1).astype(np.float64)
     k_d, k_f, rss = best["k_d"], best["k_f"], best["rss"]
-    refine_steps = np.zeros(pixels, np.int32)
+    refine_steps = np.zeros(signal.shape[0], np.int32)
     if options.refine_iterations > 0:
-        params, k_d, k_f, rss, refine_steps = refine(signal, s_in, s_out, t_io, diffuse_basis, params,
+        params, k_d, k_f, rss, refine_steps = refine(signal, energy, s_in, s_out, t_io, diffuse_basis, params,
                                                       k_d, k_f, rss, options.refine_iterations)
 
     lobe, _, psi_h = lobe_and_gradient(s_in, s_out, params[:, 0], params[:, 1], params[:, 2], gradient=False)
@@ -363,58 +459,63 @@ def fit_band(signal, geom, ior, rings, options):
                       (rms / level).astype(np.float32), best["steps"], refine_steps)
 
 
-def refine(signal, s_in, s_out, t_io, diffuse_basis, params, k_d, k_f, rss, iterations):
+def refine(signal, energy, s_in, s_out, t_io, diffuse_basis, params, k_d, k_f, rss, iterations):
     """Batched Levenberg-Marquardt on the full model (SPEC section 2).
 
     The unknowns of one pixel are (azimuth, elevation, log beta) and the six
-    colours; each step solves the 9 x 9 damped normal equations of all of
-    them (so the strong coupling of k_f and beta is seen), then re-solves the
-    colours exactly (non-negative least squares) at the new axis and width:
-    variable projection. A step is kept only where it lowers the residual.
+    colours. Each step solves the damped normal equations of all nine (so the
+    strong coupling of k_f and beta is seen): the colour blocks are eliminated
+    in closed form (they share one 2 x 2 matrix across channels), leaving a
+    3 x 3 system per pixel. Then the colours are re-solved exactly (non-negative
+    least squares) at the new axis and width: variable projection. A step is
+    kept only where it lowers the residual.
     """
-    pixels = params.shape[0]
+    pixels, n = signal.shape[:2]
     damping = np.full(pixels, 1e-3)
     steps = np.zeros(pixels, np.int32)
     lo = np.array([-np.inf, -ELEVATION_LIMIT, math.log(BETA_RANGE[0])])
     hi = np.array([np.inf, ELEVATION_LIMIT, math.log(BETA_RANGE[1])])
-    d = np.broadcast_to(diffuse_basis, signal.shape[:2]).astype(np.float32)
-    dd = np.sum(d.astype(np.float64) ** 2, axis=-1)
+    d = np.broadcast_to(diffuse_basis, (pixels, n))
+    dd = np.sum(diffuse_basis.astype(np.float64) ** 2, axis=-1) * np.ones(pixels)
+    dy = _project(diffuse_basis, signal)
     for _ in range(iterations):
         lobe, grad, _ = lobe_and_gradient(s_in, s_out, params[:, 0], params[:, 1], params[:, 2])
-        f = (t_io * lobe).astype(np.float32)                               # (P, n)
-        g = (t_io[..., None] * grad).astype(np.float32)                    # (P, n, 3) = T dh/dp
-        residual = signal - k_d[:, None, :] * d[..., None] - k_f[:, None, :] * f[..., None]
-        kf64 = k_f.astype(np.float64)
-        gg = np.einsum("pni,pnj->pij", g, g, dtype=np.float64)
-        gd = np.einsum("pni,pn->pi", g, d, dtype=np.float64)
-        gf = np.einsum("pni,pn->pi", g, f, dtype=np.float64)
-        df = np.einsum("pn,pn->p", d, f, dtype=np.float64)
-        ff = np.einsum("pn,pn->p", f, f, dtype=np.float64)
-        gr = np.einsum("pni,pnc->pic", g, residual, dtype=np.float64)      # (P, 3, 3 channels)
-        dr = np.einsum("pn,pnc->pc", d, residual, dtype=np.float64)
-        fr = np.einsum("pn,pnc->pc", f, residual, dtype=np.float64)
-        # Normal equations J^T J x = J^T r with J = -dr/dx, x = (p[3], k_d[3], k_f[3]).
-        jtj = np.zeros((pixels, 9, 9))
-        jtr = np.zeros((pixels, 9))
-        jtj[:, :3, :3] = gg * np.sum(kf64 ** 2, axis=-1)[:, None, None]
-        jtr[:, :3] = np.einsum("pic,pc->pi", gr, kf64)
-        for c in range(3):
-            jtj[:, :3, 3 + c] = jtj[:, 3 + c, :3] = gd * kf64[:, c:c + 1]
-            jtj[:, :3, 6 + c] = jtj[:, 6 + c, :3] = gf * kf64[:, c:c + 1]
-            jtj[:, 3 + c, 3 + c] = dd
-            jtj[:, 6 + c, 6 + c] = ff
-            jtj[:, 3 + c, 6 + c] = jtj[:, 6 + c, 3 + c] = df
-            jtr[:, 3 + c] = dr[:, c]
-            jtr[:, 6 + c] = fr[:, c]
-        diag = np.diagonal(jtj, axis1=1, axis2=2)
-        scale = np.maximum(diag, 1e-12 * (1.0 + diag.max(axis=-1, keepdims=True)))
-        system = jtj + (damping[:, None] * scale)[:, :, None] * np.eye(9)
-        delta = np.linalg.solve(system, jtr[..., None])[:, :3, 0]
+        f = t_io * lobe                                                    # (P, n)
+        g = t_io[..., None] * grad                                         # (P, n, 3) = T dh/dp
+        # One batched product gives every moment the normal equations need.
+        basis = np.concatenate([g, d[..., None], f[..., None]], axis=-1)  # (P, n, 5)
+        basis_t = basis.transpose(0, 2, 1)
+        gram = np.matmul(basis_t, basis).astype(np.float64)                # (P, 5, 5)
+        moments = np.matmul(basis_t, signal).astype(np.float64)            # (P, 5, 3)
+        kd64, kf64 = k_d.astype(np.float64), k_f.astype(np.float64)
+        gg, gd, gf = gram[:, :3, :3], gram[:, :3, 3], gram[:, :3, 4]
+        df, ff = gram[:, 3, 4], gram[:, 4, 4]
+        fy = moments[:, 4, :]
+        # Residual r_c = y_c - k_d,c d - k_f,c f; J^T r for p and for each colour.
+        gr = moments[:, :3, :] - gd[..., None] * kd64[:, None, :] - gf[..., None] * kf64[:, None, :]
+        dr = dy - kd64 * dd[:, None] - kf64 * df[:, None]
+        fr = fy - kd64 * df[:, None] - kf64 * ff[:, None]
+        wsum = np.sum(kf64 * kf64, axis=-1)
+        a_pp = gg * wsum[:, None, None]
+        b_p = np.einsum("pic,pc->pi", gr, kf64)
+        lam = damping
+        diag_p = np.maximum(np.diagonal(a_pp, axis1=1, axis2=2), 1e-30)
+        a_pp = a_pp + (lam[:, None] * diag_p)[:, :, None] * np.eye(3)
+        bdd, bff, bdf = dd * (1 + lam) + 1e-30, ff * (1 + lam) + 1e-30, df
+        det = bdd * bff - bdf * bdf
+        inv = np.stack([np.stack([bff, -bdf], -1), np.stack([-bdf, bdd], -1)], -2) / det[:, None, None]
+        cross = np.stack([gd, gf], -1)                                     # (P, 3, 2)
+        cross_inv = np.matmul(cross, inv)                                  # (P, 3, 2)
+        schur = a_pp - np.matmul(cross_inv, cross.transpose(0, 2, 1)) * wsum[:, None, None]
+        colour_rhs = np.stack([np.sum(kf64 * dr, -1), np.sum(kf64 * fr, -1)], -1)   # sum_c k_f,c b_c
+        rhs = b_p - np.einsum("pij,pj->pi", cross_inv, colour_rhs)
+        delta = np.linalg.solve(schur + np.eye(3) * 1e-30, rhs[..., None])[..., 0]
+        delta = np.where(np.isfinite(delta), delta, 0.0)
         delta[:, :2] = np.clip(delta[:, :2], -0.3, 0.3)
         delta[:, 2] = np.clip(delta[:, 2], -0.7, 0.7)
         trial = np.clip(params + delta, lo, hi)
         trial_lobe, _, _ = lobe_and_gradient(s_in, s_out, trial[:, 0], trial[:, 1], trial[:, 2], gradient=False)
-        trial_kd, trial_kf, trial_rss = solve_colours(signal, diffuse_basis, (t_io * trial_lobe).astype(np.float32))
+        trial_kd, trial_kf, trial_rss = solve_colours(signal, diffuse_basis, t_io * trial_lobe, energy)
         better = trial_rss < rss
         params = np.where(better[:, None], trial, params)
         k_d = np.where(better[:, None], trial_kd, k_d)
@@ -428,17 +529,32 @@ def refine(signal, s_in, s_out, t_io, diffuse_basis, params, k_d, k_f, rss, iter
 # --------------------------------------------------------------------------- the whole capture
 
 def band_geometry(capture, row_begin, row_end, dtype=np.float32):
-    """OrbitGeometry and the BRDF scale (P or 1, n, 3) dividing radiance values."""
-    positions = capture.pixel_positions(row_begin, row_end).reshape(-1, 3)
+    """OrbitGeometry of a band and the scale (P or 1, n, 3) with radiance = f_r * scale.
+
+    Distant lights with an orthographic camera share one geometry for all
+    pixels (leading axis 1); point lights and pinhole cameras get the exact
+    per-pixel directions and 1/d^2 falloff (SPEC section 2).
+    """
+    positions = capture.pixel_positions(row_begin, row_end).reshape(-1, 3).astype(dtype)
     distant = all(not light.is_point for light in capture.lights)
     orthographic = capture.camera["type"] == "orthographic"
-    view_at = positions[:1] if orthographic else positions
-    wo = geometry.view_directions(capture.camera, view_at)
-    light_at = positions[:1] if distant else positions
-    wi, scale = zip(*(geometry.light_directions(light, light_at) for light in capture.lights))
-    wi = np.stack(wi, axis=1)
-    scale = np.stack(scale, axis=1)
-    return OrbitGeometry(wi.astype(dtype), wo.astype(dtype)), scale.astype(dtype)
+    wo = geometry.view_directions(capture.camera, positions[:1] if orthographic else positions).astype(dtype)
+    if distant:
+        wi = np.stack([light.direction for light in capture.lights]).astype(dtype)[None]
+        rgb = np.stack([light.irradiance if light.irradiance is not None else np.ones(3)
+                        for light in capture.lights]).astype(dtype)[None]
+        return OrbitGeometry(wi, wo), rgb * wi[..., 2:3]
+    if not all(light.is_point for light in capture.lights):
+        wi, scale = zip(*(geometry.light_directions(light, positions) for light in capture.lights))
+        return OrbitGeometry(np.stack(wi, 1).astype(dtype), wo), np.stack(scale, 1).astype(dtype)
+    lights = np.stack([light.position_m for light in capture.lights]).astype(dtype)          # (n, 3)
+    intensity = np.stack([light.intensity for light in capture.lights]).astype(dtype)        # (n, 3)
+    offset = lights[None, :, :] - positions[:, None, :]                                      # (P, n, 3)
+    dist2 = np.einsum("pnc,pnc->pn", offset, offset)
+    inv = 1.0 / np.sqrt(dist2)
+    wi = offset * inv[..., None]
+    scale = intensity[None] * (wi[..., 2] / dist2)[..., None]
+    return OrbitGeometry(wi, wo), scale
 
 
 def _prepare_rings(capture):
@@ -447,7 +563,7 @@ def _prepare_rings(capture):
         if len(indices) < 6:
             continue  # too few lights in this ring to fold; they still count in the fits
         matrix, mask, g0 = resample_ring(azimuths)
-        rings.append((indices, matrix, mask, g0))
+        rings.append((indices, matrix, mask, g0, RingTransform(len(mask))))
     if not rings:
         raise formats.FormatError(f"{capture.json_path}: no ring of at least 6 lights at one incidence angle to find the fiber axis")
     return rings
@@ -488,8 +604,7 @@ def fit_capture(capture_dir, maps_dir=None, options=None, progress=null_progress
             if capture.values == "radiance":
                 signal = signal / np.maximum(scale, 1e-30)
             if options.subtract_coat:
-                coat = options.coat_weight * model.ggx_coat(geom.wi, geom.wo[:, None, :], capture.ior, options.coat_roughness)
-                signal = signal - coat[..., None]
+                signal = _subtract_coat(signal, geom, capture.ior, options)
             band = _fit_masked(signal, geom, capture.ior, rings, options, mask)
             rows = slice(row_begin, row_end)
             shape = (row_end - row_begin, width)
@@ -533,6 +648,21 @@ def fit_capture(capture_dir, maps_dir=None, options=None, progress=null_progress
             (folder / "report.json").write_text(json.dumps(report, indent=1) + "\n")
         formats.write_maps(maps, maps_dir, previews=True, extra_files={"report": write_report})
     return maps, report
+
+
+def _subtract_coat(signal, geom, ior, options):
+    """Remove the clear coat's GGX reflection (SPEC section 2), which is not fitted.
+
+    At the thesis geometry its lobe is far from every sample; it is checked on a
+    sparse subset of pixels first and only evaluated everywhere where it matters.
+    """
+    def coat_of(wi, wo):
+        return options.coat_weight * model.ggx_coat(wi, wo[:, None, :], ior, options.coat_roughness)
+    pick = slice(None, None, 61)
+    probe = coat_of(geom.wi[pick], geom.wo[pick])
+    if float(probe.max(initial=0.0)) < 1e-6 * max(float(np.median(signal[pick])), 1e-12):
+        return signal
+    return signal - coat_of(geom.wi, geom.wo)[..., None]
 
 
 def _fit_masked(signal, geom, ior, rings, options, mask):

@@ -261,6 +261,7 @@ class Capture:
             "width": self.width, "height": self.height,
             "pixel_pitch_m": self.pixel_pitch_m, "ior": self.ior,
             "values": self.values, "camera": self.camera,
+            "light_count": len(self.lights),
             "lights": [light.to_json() for light in self.lights],
         }
         if self.mask is not None:
@@ -329,8 +330,12 @@ def load_capture(folder):
             lights.append(Light(raw["file"], direction=direction / norm, irradiance=irradiance))
         else:
             raise FormatError(f"{path}: {where} needs 'direction' or 'position_m'")
+    if "light_count" in doc and doc["light_count"] != len(lights):
+        raise FormatError(f"{path}: 'light_count' is {doc['light_count']!r} but 'lights' lists {len(lights)}")
     mask = doc.get("mask")
-    known = {"format", "version", "width", "height", "pixel_pitch_m", "ior", "values", "camera", "lights", "mask"}
+    if mask is not None and not isinstance(mask, str):
+        raise FormatError(f"{path}: 'mask' must be a file name, got {mask!r}")
+    known = {"format", "version", "width", "height", "pixel_pitch_m", "ior", "values", "camera", "lights", "mask", "light_count"}
     extra = {k: v for k, v in doc.items() if k not in known}
     return Capture(folder, width, height, pitch, ior, values, camera, lights, mask, extra)
 

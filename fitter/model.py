@@ -103,12 +103,13 @@ def wood_brdf(wi, wo, diffuse, fiber_color, fiber_direction, highlight_width,
     highlight_width: (...,); coat_weight: scalar or (..., 3). Returns (..., 3),
     zero where wi or wo is below the surface.
     """
+    dtype = np.result_type(wi, wo, diffuse, fiber_color, fiber_direction, highlight_width)
     above = (wi[..., 2] > 0) & (wo[..., 2] > 0)
     t_io = transmittance(wi, ior) * transmittance(wo, ior)
     lobe = fiber_lobe(wi, wo, fiber_direction, highlight_width, ior)
     body = t_io[..., None] * (diffuse / np.pi + fiber_color * lobe[..., None])
     coat = np.asarray(coat_weight) * ggx_coat(wi, wo, ior, coat_roughness)[..., None]
-    return np.where(above[..., None], body + coat, 0.0).astype(body.dtype, copy=False)
+    return np.where(above[..., None], body + coat, 0.0).astype(dtype, copy=False)
 
 
 def fiber_axis(azimuth, elevation):

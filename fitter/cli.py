@@ -1,0 +1,275 @@
+"""``python -m fitter``: simulate, fit, render, info, demo (and mitsuba when available)."""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from . import fit, formats, model, rig, simulate, synth
+from .progress import Bar, Cancelled
+
+PROG = "python -m fitter"
+
+
+class CliError(Exception):
+    """An error for the user: printed as one line, exit status 1."""
+
+
+def _size(text):
+    try:
+        parts = [int(p) for p in text.lower().split("x")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"size must be N or WxH, got {text!r}") from None
+    if len(parts) == 1:
+        parts = parts * 2
+    if len(parts) != 2 or min(parts) < 1:
+        raise argparse.ArgumentTypeError(f"size must be N or WxH with positive numbers, got {text!r}")
+    return tuple(parts)
+
+
+def _ring(text):
+    """COUNT:INCIDENCE_DEG[:RADIUS_M] -> Ring."""
+    try:
+        parts = [float(p) for p in text.split(":")]
+        return rig.Ring(count=int(parts[0]), incidence_deg=parts[1], radius_m=parts[2] if len(parts) > 2 else 0.25)
+    except (ValueError, IndexError) as exc:
+        raise argparse.ArgumentTypeError(f"ring must be COUNT:INCIDENCE_DEG[:RADIUS_M], got {text!r} ({exc})") from None
+
+
+def add_rig_arguments(parser):
+    group = parser.add_argument_group("rig")
+    group.add_argument("--leds", type=int, default=100, help="LEDs on the ring (default 100)")
+    group.add_argument("--incidence", type=float, default=60.0, help="ring incidence angle, degrees (default 60)")
+    group.add_argument("--ring-height", type=float, default=None, help="ring height in metres (instead of --incidence)")
+    group.add_argument("--radius", type=float, default=0.25, help="ring radius, metres (default 0.25)")
+    group.add_argument("--distant", action="store_true", help="LEDs as distant lights (directions only)")
+    group.add_argument("--ring", type=_ring, action="append", default=None, metavar="COUNT:INC[:R]",
+                       help="a ring (repeat for several rings); replaces --leds/--incidence/--radius")
+    group.add_argument("--gap", type=float, nargs=2, action="append", default=[], metavar=("START", "END"),
+                       help="azimuth range in degrees with no LED (repeatable)")
+    group.add_argument("--camera", choices=("orthographic", "pinhole"), default="orthographic")
+    group.add_argument("--camera-height", type=float, default=0.5, help="pinhole height, metres (default 0.5)")
+    group.add_argument("--values", choices=("brdf", "radiance"), default="brdf")
+    group.add_argument("--intensity", type=float, default=1.0, help="LED intensity (W/sr)")
+    group.add_argument("--intensity-spread", type=float, default=0.0, help="relative spread of LED intensities (recorded)")
+
+
+def rig_from_args(args, width, height, pitch):
+    rings = args.ring or [rig.Ring(count=args.leds, incidence_deg=None if args.ring_height else args.incidence,
+                                   height_m=args.ring_height, radius_m=args.radius)]
+    for ring in rings:
+        if args.distant:
+            ring.radius_m = math.inf
+            if ring.height_m is not None:
+                raise CliError("--distant needs --incidence, not --ring-height")
+        ring.gaps_deg = tuple(tuple(g) for g in args.gap)
+    return rig.Rig(rings=rings, camera=args.camera, camera_height_m=args.camera_height, width=width,
+                   height=height, pixel_pitch_m=pitch, intensity=args.intensity,
+                   intensity_spread=args.intensity_spread, values=args.values, seed=args.seed)
+
+
+def cmd_simulate(args):
+    width, height = args.size
+    maps = formats.load_maps(args.maps) if args.maps else synth.synthesize(
+        args.preset, args.seed, width, height, args.pitch)
+    the_rig = rig_from_args(args, maps.width, maps.height, maps.pixel_pitch_m)
+    noise = simulate.Noise(relative=args.noise, read=args.read_noise, bits=args.bits,
+                           led_error=args.led_error, seed=args.seed)
+    start = time.perf_counter()
+    simulate.simulate(maps, the_rig, noise, args.output, progress=Bar("simulate", args.quiet),
+                      dtype="float" if args.float else "half")
+    _say(args, f"wrote {args.output}: {len(the_rig.lights())} lights, {maps.width} x {maps.height}, "
+               f"{time.perf_counter() - start:.1f} s")
+
+
+def fit_options(args):
+    return fit.FitOptions(refine_iterations=0 if args.fast else args.iterations,
+                          chunk_pixels=args.chunk_pixels)
+
+
+def cmd_fit(args):
+    _, report = fit.fit_capture(args.capture, args.output, fit_options(args), progress=Bar("fit", args.quiet))
+    cases = ", ".join(f"{k} {100 * v:.1f}%" for k, v in report["fit_cases"].items())
+    _say(args, f"wrote {args.output}: {report['width']} x {report['height']} in {report['timings']['total_s']:.1f} s "
+               f"({report['pixels_per_second']:.0f} px/s, read {report['timings']['read_s']:.1f} s); {cases}")
+
+
+def _light_from_args(args):
+    if args.light_direction is not None:
+        direction = np.asarray(args.light_direction, float)
+        if direction[2] <= 0:
+            raise CliError("--light-direction must point above the sample (z > 0)")
+        return formats.Light("render", direction=direction / np.linalg.norm(direction), irradiance=np.ones(3) * args.intensity)
+    if args.light_position is not None:
+        return formats.Light("render", position_m=np.asarray(args.light_position, float), intensity=np.ones(3) * args.intensity)
+    # Default: an LED of the thesis ring (60 degrees, 0.25 m), at the given azimuth.
+    theta, az = math.radians(60.0), math.radians(args.azimuth)
+    return formats.Light("render", position_m=np.array([0.25 * math.cos(az), 0.25 * math.sin(az), 0.25 / math.tan(theta)]),
+                         intensity=np.ones(3) * args.intensity)
+
+
+def cmd_render(args):
+    maps = formats.load_maps(args.maps)
+    light = _light_from_args(args)
+    camera = {"type": "orthographic"} if args.camera == "orthographic" else {"type": "pinhole", "position_m": [0, 0, args.camera_height]}
+    image = simulate.render_light(maps, light, camera, coat_roughness=args.coat_roughness, coat_weight=args.coat_weight,
+                                  values="radiance")
+    output = Path(args.output)
+    staging = output.with_name(f".{output.name}.partial{output.suffix}")
+    if output.suffix.lower() == ".exr":
+        formats.write_image(staging, image, dtype="float")
+    else:
+        from .preview import linear_to_srgb8
+        exposure = args.exposure if args.exposure else 0.8 / max(float(np.quantile(image, 0.995)), 1e-12)
+        formats.write_image(staging, linear_to_srgb8(image, exposure))
+    staging.replace(output)
+    _say(args, f"wrote {output}")
+
+
+def describe(path):
+    """A text description of a capture or maps folder."""
+    path = Path(path)
+    if (path / "capture.json").is_file() or path.name == "capture.json":
+        cap = formats.load_capture(path)
+        rings = fit.ring_groups(cap)
+        kinds = {"point" if l.is_point else "distant" for l in cap.lights}
+        lines = [f"capture {cap.folder}", f"  size       {cap.width} x {cap.height}, pitch {cap.pixel_pitch_m * 1e6:.2f} um",
+                 f"  values     {cap.values}, ior {cap.ior}", f"  camera     {json.dumps(cap.camera)}",
+                 f"  lights     {len(cap.lights)} ({', '.join(sorted(kinds))}) in {len(rings)} ring(s)"]
+        for indices, azimuths in rings:
+            vec = [cap.lights[i].position_m if cap.lights[i].is_point else cap.lights[i].direction for i in indices]
+            inc = np.degrees([math.atan2(math.hypot(v[0], v[1]), v[2]) for v in vec])
+            lines.append(f"    ring     {len(indices)} lights at {inc.mean():.1f} deg incidence")
+        missing = [l.file for l in cap.lights if not (cap.folder / l.file).is_file()]
+        lines.append(f"  images     {len(cap.lights) - len(missing)} present" + (f", missing: {', '.join(missing[:5])}" if missing else ""))
+        return "\n".join(lines)
+    maps = formats.load_maps(path)
+    u = maps.fiber_direction
+    elevation = np.degrees(np.arcsin(np.clip(u[..., 2], -1, 1)))
+    lines = [f"maps {path}", f"  size             {maps.width} x {maps.height}, pitch {maps.pixel_pitch_m * 1e6:.2f} um, ior {maps.ior}"]
+    for name in ("diffuse", "fiber_color"):
+        a = getattr(maps, name)
+        lines.append(f"  {name:<16} mean {np.array2string(a.mean((0, 1)), precision=3)}  max {a.max():.3f}")
+    lines.append(f"  highlight_width  median {np.median(maps.highlight_width):.3f} rad, range {maps.highlight_width.min():.3f}-{maps.highlight_width.max():.3f}")
+    lines.append(f"  fiber elevation  median {np.median(elevation):.1f} deg, p95 {np.percentile(elevation, 95):.1f} deg")
+    if "fit_case" in maps.extra:
+        case = maps.extra["fit_case"]
+        lines.append("  fit cases        " + ", ".join(f"{n} {100 * np.mean(case == c):.1f}%" for c, n in fit.FIT_CASE_NAMES.items()))
+    for key, value in maps.info.items():
+        lines.append(f"  {key:<16} {json.dumps(value)}")
+    return "\n".join(lines)
+
+
+def cmd_info(args):
+    print(describe(args.path))
+
+
+def cmd_demo(args):
+    """The main job on a built-in default: simulate an oak sample, fit it, write maps and previews."""
+    out = Path(args.output)
+    width, height = args.size
+    capture_dir, maps_dir = out / "capture", out / "maps"
+    maps = synth.synthesize("oak", args.seed, width, height)
+    the_rig = rig.Rig(width=width, height=height, seed=args.seed)
+    _say(args, f"demo: simulating an oak sample, {width} x {height}, 100 LEDs at 60 degrees, 2% noise -> {capture_dir}")
+    simulate.simulate(maps, the_rig, simulate.Noise(relative=0.02, seed=args.seed), capture_dir, progress=Bar("simulate", args.quiet))
+    _say(args, f"demo: fitting -> {maps_dir}")
+    fitted, report = fit.fit_capture(capture_dir, maps_dir, fit.FitOptions(), progress=Bar("fit", args.quiet))
+    angle = np.degrees(np.arccos(np.clip(np.abs(np.sum(fitted.fiber_direction * maps.fiber_direction, -1)), 0, 1)))
+    has_fiber = maps.fiber_color.mean(-1) > 0
+    rel = np.abs(fitted.highlight_width - maps.highlight_width) / maps.highlight_width
+    _say(args, f"demo: fit {report['timings']['total_s']:.1f} s; against the truth: fiber axis median "
+               f"{np.median(angle[has_fiber]):.3f} deg, highlight width median {100 * np.median(rel[has_fiber]):.2f}%")
+    _say(args, f"demo: maps in {maps_dir}, previews in {maps_dir / 'preview'}, report {maps_dir / 'report.json'}")
+
+
+def _say(args, text):
+    if not getattr(args, "quiet", False):
+        print(text, file=sys.stderr)
+
+
+def build_parser():
+    parser = argparse.ArgumentParser(prog=PROG, description="Woodscan: finished-wood BRDF maps from an LED-orbit capture.")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("simulate", help="synthetic wood + LED hoop -> capture folder (with truth/)")
+    p.add_argument("-o", "--output", required=True, help="capture folder to write")
+    p.add_argument("--preset", choices=sorted(synth.PRESETS), default="oak")
+    p.add_argument("--maps", help="simulate these maps instead of a preset")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--size", type=_size, default=(256, 256), help="N or WxH pixels (default 256)")
+    p.add_argument("--pitch", type=float, default=1e-5, help="pixel pitch, metres (default 1e-5)")
+    p.add_argument("--noise", type=float, default=0.02, help="relative (shot-like) noise std (default 0.02)")
+    p.add_argument("--read-noise", type=float, default=0.0, help="read noise std, fraction of full scale")
+    p.add_argument("--bits", type=int, default=0, help="quantise to this bit depth (0: off)")
+    p.add_argument("--led-error", type=float, default=0.0, help="unknown relative error of each LED's intensity")
+    p.add_argument("--float", action="store_true", help="write float EXRs (default half)")
+    add_rig_arguments(p)
+    p.set_defaults(func=cmd_simulate)
+
+    p = sub.add_parser("fit", help="capture folder -> maps folder (SPEC section 5)")
+    p.add_argument("capture")
+    p.add_argument("-o", "--output", required=True, help="maps folder to write")
+    p.add_argument("--fast", action="store_true", help="the thesis method alone (no model refinement)")
+    p.add_argument("--iterations", type=int, default=8, help="Levenberg-Marquardt iterations (default 8)")
+    p.add_argument("--chunk-pixels", type=int, default=32768, help="pixels per row band (bounds memory)")
+    p.set_defaults(func=cmd_fit)
+
+    p = sub.add_parser("render", help="maps under one light -> EXR (radiance) or PNG (sRGB)")
+    p.add_argument("maps")
+    p.add_argument("-o", "--output", required=True, help=".exr or .png")
+    light = p.add_mutually_exclusive_group()
+    light.add_argument("--light-position", type=float, nargs=3, metavar=("X", "Y", "Z"), help="point light, metres")
+    light.add_argument("--light-direction", type=float, nargs=3, metavar=("X", "Y", "Z"), help="distant light direction")
+    p.add_argument("--azimuth", type=float, default=90.0, help="without a light: LED of the 60 degree ring at this azimuth")
+    p.add_argument("--intensity", type=float, default=1.0)
+    p.add_argument("--camera", choices=("orthographic", "pinhole"), default="orthographic")
+    p.add_argument("--camera-height", type=float, default=0.5)
+    p.add_argument("--coat-roughness", type=float, default=model.DEFAULT_COAT_ROUGHNESS)
+    p.add_argument("--coat-weight", type=float, default=model.DEFAULT_COAT_WEIGHT)
+    p.add_argument("--exposure", type=float, default=0.0, help="PNG exposure (0: auto)")
+    p.set_defaults(func=cmd_render)
+
+    p = sub.add_parser("info", help="describe a capture or maps folder")
+    p.add_argument("path")
+    p.set_defaults(func=cmd_info)
+
+    p = sub.add_parser("demo", help="the main job: simulate an oak sample, fit it, write maps and previews")
+    p.add_argument("-o", "--output", default="out/demo")
+    p.add_argument("--size", type=_size, default=(256, 256))
+    p.add_argument("--seed", type=int, default=0)
+    p.set_defaults(func=cmd_demo)
+
+    try:
+        from . import mitsuba as mitsuba_export
+    except ImportError:
+        mitsuba_export = None
+    if mitsuba_export is not None and hasattr(mitsuba_export, "add_cli"):
+        mitsuba_export.add_cli(sub)
+
+    for action in sub.choices.values():
+        action.add_argument("-q", "--quiet", action="store_true", help="no progress or messages on stderr")
+    return parser
+
+
+def main(argv=None):
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        result = args.func(args)
+    except (formats.FormatError, CliError, ValueError, OSError) as exc:
+        text = str(exc).strip().splitlines()[0] if str(exc).strip() else exc.__class__.__name__
+        print(f"{PROG} {args.command}: error: {text}", file=sys.stderr)
+        return 1
+    except Cancelled:
+        print(f"{PROG} {args.command}: cancelled; nothing written", file=sys.stderr)
+        return 130
+    except KeyboardInterrupt:
+        print(f"{PROG} {args.command}: interrupted; nothing written", file=sys.stderr)
+        return 130
+    return result if isinstance(result, int) else 0

@@ -1,0 +1,163 @@
+"""The symmetry fitter recovers known wood from simulated captures (fitter.fit)."""
+import math
+
+import numpy as np
+import pytest
+
+from fitter import fit, formats, model, rig, simulate, synth
+from helpers import errors, run_fit, simulate_capture
+
+
+def test_irls_recovers_a_gaussian():
+    x = np.linspace(-1, 1, 100)[None].repeat(3, 0).astype(np.float32)
+    mu = np.array([0.1, -0.3, 0.0])[:, None]
+    sigma = np.array([0.1, 0.25, 0.05])[:, None]
+    y = (2.0 * np.exp(-0.5 * ((x - mu) / sigma) ** 2)).astype(np.float32)
+    got_mu, got_sigma, amplitude, steps = fit.irls_gaussian(x, y)
+    np.testing.assert_allclose(got_mu, mu[:, 0], atol=1e-4)
+    np.testing.assert_allclose(got_sigma, sigma[:, 0], rtol=1e-3)
+    np.testing.assert_allclose(amplitude, 2.0, rtol=1e-3)
+    assert np.all(steps <= 10)
+
+
+def test_irls_enforces_negative_curvature():
+    """A rising signal (c >= 0 unconstrained) still gives a finite positive width."""
+    x = np.linspace(-1, 1, 50)[None].astype(np.float32)
+    y = np.exp(2.0 * x).astype(np.float32)
+    mu, sigma, _, _ = fit.irls_gaussian(x, y)
+    assert np.isfinite(sigma).all() and (sigma > 0).all()
+
+
+@pytest.mark.parametrize("axis_deg", [0.0, 23.3, 91.7, 144.1])
+def test_symmetry_axis_of_a_mirrored_signal(axis_deg):
+    """An orbit signal symmetric about one axis (and with peaks off it) gives that axis."""
+    count = 100
+    az = 2 * np.pi * np.arange(count) / count
+    axis = math.radians(axis_deg)
+    rel = az - axis
+    grey = (0.2 + np.exp(-((np.cos(rel) - 0.3) ** 2) / 0.01) + 0.3 * np.cos(rel)).astype(np.float32)[None]
+    matrix, mask, g0 = fit.resample_ring(az)
+    rings = [(np.arange(count), matrix, mask, g0, fit.RingTransform(len(mask)))]
+    found = fit.symmetry_axis(grey, rings)[0]
+    diff = (math.degrees(found) - axis_deg + 90) % 180 - 90
+    assert abs(diff) < 0.05
+
+
+def test_ring_resampling_handles_gaps():
+    az = np.radians(np.concatenate([np.arange(0, 300, 5.0)]))
+    matrix, mask, g0 = fit.resample_ring(az)
+    assert matrix.shape[0] == 72 and mask.sum() == 60
+    np.testing.assert_allclose(matrix.sum(axis=1), 1.0)
+
+
+def test_clean_capture_is_recovered_exactly(tmp_path):
+    truth = simulate_capture(tmp_path / "cap", "oak", size=24, noise=0.0)
+    maps, report = run_fit(tmp_path / "cap")
+    e = errors(maps, truth)
+    assert e["fiber_median"] < 0.01 and e["width_median"] < 1e-3
+    assert e["diffuse_median"] < 1e-3 and e["fiber_color_median"] < 1e-3
+    assert report["refine_accepted_steps_mean"] > 0
+
+
+@pytest.mark.parametrize("preset", ["oak", "maple", "mahogany"])
+def test_noisy_capture_meets_accuracy_targets(tmp_path, preset):
+    """2% noise, 100 LEDs at 60 degrees: the issue's targets for fibers near the plane."""
+    truth = simulate_capture(tmp_path / "cap", preset, size=32, noise=0.02)
+    maps, _ = run_fit(tmp_path / "cap")
+    elevation = np.degrees(np.arcsin(truth.fiber_direction[..., 2]))
+    near_plane = (elevation <= 12) & (truth.fiber_color.mean(-1) > 0)
+    angle = np.degrees(np.arccos(np.clip(np.abs(np.sum(maps.fiber_direction * truth.fiber_direction, -1)), 0, 1)))[near_plane]
+    assert np.median(angle) <= 0.2 and np.percentile(angle, 95) <= 1.0
+    e = errors(maps, truth)
+    assert e["width_median"] <= 0.02 and e["diffuse_median"] <= 0.02 and e["fiber_color_median"] <= 0.02
+
+
+def test_tilted_fibers(tmp_path):
+    truth = simulate_capture(tmp_path / "cap", "tilted", size=32, noise=0.02)
+    maps, report = run_fit(tmp_path / "cap")
+    e = errors(maps, truth)
+    assert e["fiber_median"] <= 0.5 and e["fiber_p95"] <= 3.0
+    assert report["fit_cases"]["one_lobe"] > 0.2   # steep fibers: the ring crosses the cone's edge once
+
+
+def test_refinement_beats_the_thesis_method(tmp_path):
+    truth = simulate_capture(tmp_path / "cap", "tilted", size=32, noise=0.02)
+    thesis = errors(run_fit(tmp_path / "cap", refine_iterations=0)[0], truth)
+    refined = errors(run_fit(tmp_path / "cap")[0], truth)
+    assert refined["fiber_median"] < thesis["fiber_median"]
+    assert refined["diffuse_median"] < thesis["diffuse_median"]
+
+
+def test_pinhole_camera_and_near_leds_in_radiance(tmp_path):
+    """A finite LED hoop seen by a pinhole camera, values in radiance: the exact
+    per-pixel geometry must be undone (a 5 cm sample under a 25 cm ring)."""
+    truth = simulate_capture(tmp_path / "cap", "oak", size=32, noise=0.02, pixel_pitch_m=1.5e-3,
+                             camera="pinhole", camera_height_m=0.4, values="radiance", intensity=0.05)
+    maps, _ = run_fit(tmp_path / "cap")
+    e = errors(maps, truth)
+    assert e["fiber_median"] <= 0.2 and e["width_median"] <= 0.02 and e["diffuse_median"] <= 0.02
+
+
+def test_two_rings_and_a_gap(tmp_path):
+    rings = [rig.Ring(count=60, incidence_deg=60, gaps_deg=((100, 140),)), rig.Ring(count=40, incidence_deg=45)]
+    truth = simulate_capture(tmp_path / "cap", "tilted", size=24, noise=0.02, rings=rings)
+    capture = formats.load_capture(tmp_path / "cap")
+    assert len(fit.ring_groups(capture)) == 2 and len(capture.lights) < 100
+    maps, report = run_fit(tmp_path / "cap")
+    assert report["rings"] == 2
+    e = errors(maps, truth)
+    assert e["fiber_median"] <= 0.5 and e["width_median"] <= 0.03
+
+
+def test_matte_patches_are_labelled_diffuse(tmp_path):
+    truth = simulate_capture(tmp_path / "cap", "oak", size=40, noise=0.02)
+    maps, _ = run_fit(tmp_path / "cap")
+    matte = truth.fiber_color.mean(-1) == 0
+    assert matte.any()
+    case = maps.extra["fit_case"]
+    assert np.mean(case[matte] == fit.FIT_DIFFUSE) > 0.9
+    assert np.mean(case[~matte] == fit.FIT_TWO_LOBES) > 0.9   # oak fibers lie near the plane
+    assert np.all(np.isfinite(maps.fiber_direction)) and np.median(maps.fiber_color[matte]) < 0.005
+
+
+def test_mask_limits_the_fit(tmp_path):
+    simulate_capture(tmp_path / "cap", "oak", size=16, noise=0.0)
+    mask = np.zeros((16, 16), np.float32)
+    mask[4:12, 4:12] = 1
+    formats.write_image(tmp_path / "cap" / "mask.exr", mask, dtype="float")
+    doc = formats.load_capture(tmp_path / "cap")
+    doc.mask = "mask.exr"
+    formats.write_capture_json(doc, tmp_path / "cap")
+    maps, _ = run_fit(tmp_path / "cap")
+    assert np.all(maps.diffuse[:4] == 0) and np.all(maps.diffuse[4:12, 4:12] > 0)
+
+
+def test_band_size_does_not_change_the_result(tmp_path):
+    simulate_capture(tmp_path / "cap", "walnut", size=20, noise=0.02)
+    whole, _ = run_fit(tmp_path / "cap", chunk_pixels=400)
+    banded, _ = run_fit(tmp_path / "cap", chunk_pixels=60)
+    np.testing.assert_allclose(banded.diffuse, whole.diffuse, rtol=2e-3, atol=1e-5)
+    fibers = whole.extra["fit_case"] != fit.FIT_DIFFUSE   # a matte pixel's axis is unobservable
+    np.testing.assert_allclose(banded.fiber_direction[fibers], whole.fiber_direction[fibers], atol=1e-3)
+
+
+def test_synthesis_is_deterministic():
+    a = synth.synthesize("mahogany", 3, 32, 24)
+    b = synth.synthesize("mahogany", 3, 32, 24)
+    c = synth.synthesize("mahogany", 4, 32, 24)
+    for name in formats.MAP_NAMES:
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
+    assert not np.array_equal(a.diffuse, c.diffuse)
+    np.testing.assert_allclose(np.linalg.norm(a.fiber_direction, axis=-1), 1, rtol=1e-5)
+    assert np.all(a.fiber_direction[..., 2] >= 0)
+
+
+def test_presets_have_their_figure():
+    curly = synth.synthesize("maple", 0, 128, 128)
+    ribbon = synth.synthesize("mahogany", 0, 128, 128)
+    oak = synth.synthesize("oak", 0, 128, 128)
+    elevation = lambda m: np.degrees(np.arcsin(m.fiber_direction[..., 2]))  # noqa: E731
+    assert elevation(curly).max() > 12 and elevation(ribbon).max() > 12 and elevation(oak).max() < 7
+    for maps in (curly, ribbon, oak):
+        assert maps.highlight_width.std() > 0.01 and maps.fiber_color.std() > 0.005
+    assert np.mean(oak.fiber_color.mean(-1) == 0) > 0.03    # matte patches

@@ -89,7 +89,8 @@ def cmd_simulate(args):
 
 def fit_options(args):
     return fit.FitOptions(refine_iterations=0 if args.fast else args.iterations,
-                          chunk_pixels=args.chunk_pixels)
+                          axis_candidates=1 if args.fast else 2,
+                          chunk_pixels=args.chunk_pixels, workers=args.workers)
 
 
 def cmd_fit(args):
@@ -217,7 +218,8 @@ def build_parser():
     p.add_argument("-o", "--output", required=True, help="maps folder to write")
     p.add_argument("--fast", action="store_true", help="the thesis method alone (no model refinement)")
     p.add_argument("--iterations", type=int, default=8, help="Levenberg-Marquardt iterations (default 8)")
-    p.add_argument("--chunk-pixels", type=int, default=32768, help="pixels per row band (bounds memory)")
+    p.add_argument("--chunk-pixels", type=int, default=8192, help="pixels per row band (bounds memory)")
+    p.add_argument("--workers", type=int, default=0, help="threads fitting bands (default: up to 2)")
     p.set_defaults(func=cmd_fit)
 
     p = sub.add_parser("render", help="maps under one light -> EXR (radiance) or PNG (sRGB)")

@@ -7,8 +7,11 @@ row bands. Shapes in docstrings: ``P`` pixels, ``n`` lights.
 """
 from __future__ import annotations
 
+import collections
+import concurrent.futures
 import dataclasses
 import json
+import os
 import math
 import time
 
@@ -31,7 +34,9 @@ class FitOptions:
     baseline_percentile: float = 6.0  # thesis: subtract the 6th percentile
     azimuth_samples: int = 0          # fold axes over 180 degrees (0: twice the ring's lights)
     axis_penalty: float = 0.5         # weight of the high-intensity penalty on fold axes
-    chunk_pixels: int = 32768         # pixels per row band (memory bound)
+    axis_candidates: int = 2          # 2: also try the axis 90 degrees away, keep the better fit
+    chunk_pixels: int = 8192          # pixels per row band (memory bound; small bands stay in cache)
+    workers: int = 0                  # threads fitting bands (0: up to 2, one per core)
     subtract_coat: bool = True        # remove the (tiny) GGX coat before fitting
     coat_roughness: float = model.DEFAULT_COAT_ROUGHNESS
     coat_weight: float = model.DEFAULT_COAT_WEIGHT
@@ -415,7 +420,7 @@ def fit_band(signal, geom, ior, rings, options):
     # Thesis lines 7-11: the fold axis (fiber azimuth). The best axis and the one
     # 90 degrees away (a planar fiber's second symmetry) are both carried on.
     best_axis = symmetry_axis(grey, rings, options.azimuth_samples, options.axis_penalty)
-    candidates = [best_axis, best_axis + np.pi / 2]
+    candidates = [best_axis, best_axis + np.pi / 2][:options.axis_candidates]
 
     # Thesis lines 12-16 per candidate: project, IRLS, elevation, colours; keep the better fit.
     k = max(1, int(round(options.baseline_percentile / 100 * (grey.shape[1] - 1))))
@@ -586,44 +591,64 @@ def fit_capture(capture_dir, maps_dir=None, options=None, progress=null_progress
     highlight_width = np.zeros((height, width), np.float32)
     fit_case = np.zeros((height, width), np.float32)
     fit_error = np.zeros((height, width), np.float32)
-    irls_steps, refine_steps, fitted_pixels = [], [], 0
+    irls_steps, refine_steps = [], []
+
+    def fit_one(stack, mask, row_begin, row_end):
+        t0 = time.perf_counter()
+        signal = stack.reshape(-1, n, 3)
+        geom, scale = band_geometry(capture, row_begin, row_end)
+        if capture.values == "radiance":
+            signal = signal / np.maximum(scale, 1e-30)
+        if options.subtract_coat:
+            signal = _subtract_coat(signal, geom, capture.ior, options, width)
+        return _fit_masked(signal, geom, capture.ior, rings, options, mask), time.perf_counter() - t0
+
+    def store(row_begin, row_end, band, seconds):
+        rows = slice(row_begin, row_end)
+        shape = (row_end - row_begin, width)
+        out["diffuse"][rows] = band.diffuse.reshape(shape + (3,))
+        out["fiber_color"][rows] = band.fiber_color.reshape(shape + (3,))
+        out["fiber_direction"][rows] = model.canonical_axis(model.fiber_axis(band.azimuth, band.elevation)).reshape(shape + (3,))
+        highlight_width[rows] = np.exp(band.log_beta).reshape(shape)
+        fit_case[rows] = band.fit_case.reshape(shape)
+        fit_error[rows] = band.fit_error.reshape(shape)
+        irls_steps.append(band.irls_steps)
+        refine_steps.append(band.refine_steps)
+        timings["fit_s"] += seconds
+        progress(row_end, height, "fit")
+
     readers = capture.open_images()
     mask_reader = capture.open_mask()
-    try:
-        for row_begin in range(0, height, rows_per_band):
-            row_end = min(height, row_begin + rows_per_band)
-            t0 = time.perf_counter()
-            stack = np.empty((row_end - row_begin, width, n, 3), np.float32)
-            for index, reader in enumerate(readers):
-                stack[:, :, index, :] = reader.read_rows(row_begin, row_end)
-            mask = mask_reader.read_rows(row_begin, row_end)[..., 0].reshape(-1) != 0 if mask_reader else None
-            timings["read_s"] += time.perf_counter() - t0
-            t0 = time.perf_counter()
-            signal = stack.reshape(-1, n, 3)
-            geom, scale = band_geometry(capture, row_begin, row_end)
-            if capture.values == "radiance":
-                signal = signal / np.maximum(scale, 1e-30)
-            if options.subtract_coat:
-                signal = _subtract_coat(signal, geom, capture.ior, options)
-            band = _fit_masked(signal, geom, capture.ior, rings, options, mask)
-            rows = slice(row_begin, row_end)
-            shape = (row_end - row_begin, width)
-            out["diffuse"][rows] = band.diffuse.reshape(shape + (3,))
-            out["fiber_color"][rows] = band.fiber_color.reshape(shape + (3,))
-            out["fiber_direction"][rows] = model.canonical_axis(model.fiber_axis(band.azimuth, band.elevation)).reshape(shape + (3,))
-            highlight_width[rows] = np.exp(band.log_beta).reshape(shape)
-            fit_case[rows] = band.fit_case.reshape(shape)
-            fit_error[rows] = band.fit_error.reshape(shape)
-            irls_steps.append(band.irls_steps)
-            refine_steps.append(band.refine_steps)
-            fitted_pixels += band.diffuse.shape[0]
-            timings["fit_s"] += time.perf_counter() - t0
-            progress(row_end, height, "fit")
-    finally:
-        for reader in readers:
-            reader.close()
-        if mask_reader:
-            mask_reader.close()
+    workers = max(1, options.workers or min(2, os.cpu_count() or 1))
+    pending = collections.deque()
+    # The main thread decodes band k + 1 while worker threads fit earlier bands
+    # (NumPy releases the GIL in its kernels); at most ``workers`` + 1 bands live.
+    with concurrent.futures.ThreadPoolExecutor(workers) as pool:
+        try:
+            for row_begin in range(0, height, rows_per_band):
+                row_end = min(height, row_begin + rows_per_band)
+                t0 = time.perf_counter()
+                stack = np.empty((row_end - row_begin, width, n, 3), np.float32)
+                for index, reader in enumerate(readers):
+                    stack[:, :, index, :] = reader.read_rows(row_begin, row_end)
+                mask = mask_reader.read_rows(row_begin, row_end)[..., 0].reshape(-1) != 0 if mask_reader else None
+                timings["read_s"] += time.perf_counter() - t0
+                pending.append((row_begin, row_end, pool.submit(fit_one, stack, mask, row_begin, row_end)))
+                while len(pending) > workers:
+                    row_b, row_e, future = pending.popleft()
+                    store(row_b, row_e, *future.result())
+            while pending:
+                row_b, row_e, future = pending.popleft()
+                store(row_b, row_e, *future.result())
+        except BaseException:
+            for _, _, future in pending:
+                future.cancel()
+            raise
+        finally:
+            for reader in readers:
+                reader.close()
+            if mask_reader:
+                mask_reader.close()
     timings["total_s"] = time.perf_counter() - start
     irls_steps = np.concatenate(irls_steps)
     refine_steps = np.concatenate(refine_steps)
@@ -650,19 +675,31 @@ def fit_capture(capture_dir, maps_dir=None, options=None, progress=null_progress
     return maps, report
 
 
-def _subtract_coat(signal, geom, ior, options):
+def _subtract_coat(signal, geom, ior, options, width, stride=8):
     """Remove the clear coat's GGX reflection (SPEC section 2), which is not fitted.
 
-    At the thesis geometry its lobe is far from every sample; it is checked on a
-    sparse subset of pixels first and only evaluated everywhere where it matters.
+    At the thesis geometry its lobe is far from every sample, but its GGX tail
+    is about 0.2% of the diffuse term, so it is taken off. With per-pixel
+    geometry it is evaluated on every ``stride``-th column of each row and
+    interpolated linearly between them: it varies over centimetres, not pixels.
     """
     def coat_of(wi, wo):
         return options.coat_weight * model.ggx_coat(wi, wo[:, None, :], ior, options.coat_roughness)
-    pick = slice(None, None, 61)
-    probe = coat_of(geom.wi[pick], geom.wo[pick])
-    if float(probe.max(initial=0.0)) < 1e-6 * max(float(np.median(signal[pick])), 1e-12):
-        return signal
-    return signal - coat_of(geom.wi, geom.wo)[..., None]
+
+    per_pixel = max(geom.wi.shape[0], geom.wo.shape[0])
+    if per_pixel == 1 or width < 4 * stride or per_pixel % width:
+        return signal - coat_of(geom.wi, geom.wo)[..., None]
+    rows = per_pixel // width
+    columns = np.unique(np.concatenate([np.arange(0, width, stride), [width - 1]]))
+    pick = (np.arange(rows)[:, None] * width + columns[None, :]).reshape(-1)
+    take = lambda a: a[pick] if a.shape[0] == per_pixel else a  # noqa: E731
+    coarse = coat_of(take(geom.wi), take(geom.wo)).reshape(rows, len(columns), -1)
+    # Linear interpolation along columns, the same weights for every row and light.
+    right = np.clip(np.searchsorted(columns, np.arange(width), side="right"), 1, len(columns) - 1)
+    left = right - 1
+    t = ((np.arange(width) - columns[left]) / (columns[right] - columns[left])).astype(signal.dtype)[None, :, None]
+    coat = coarse[:, left] * (1 - t) + coarse[:, right] * t
+    return signal - coat.reshape(per_pixel, -1, 1)
 
 
 def _fit_masked(signal, geom, ior, rings, options, mask):

@@ -1,0 +1,421 @@
+"""Blender materials for fitted wood maps (SPEC.md section 4): the Blender side of ``shaders``.
+
+Three variants, all reading the four maps of a maps folder:
+
+- ``"osl"``: ``woodscan_wood.osl``, the artist BSDF built from Cycles closures
+  (Cycles with Open Shading Language on the CPU);
+- ``"node_group"``: the same design from stock nodes, the group
+  "Woodscan Wood BSDF" (Cycles and EEVEE);
+- ``"probe"``: ``woodscan_probe.osl``, an emission shader that shows the exact
+  SPEC section 2 radiance for one point light, set per frame with
+  :func:`set_probe_light` (capture simulation; it ignores scene lights).
+
+OSL script nodes are INTERNAL: the shader source lives in a text datablock
+saved inside the .blend, so a saved file renders without this repository.
+Texture paths in OSL string parameters are absolute; image datablocks of the
+node-group variant follow ``relative_paths`` / ``pack``.
+
+Design and measured fidelity: docs/shaders.md.
+"""
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import warnings
+from pathlib import Path
+
+import bpy
+
+from . import SHADER_DIR, osl_source_path
+
+try:  # the add-on imports shaders as a sibling package of fitter
+    from fitter.formats import MAP_NAMES, FormatError
+except ImportError:  # pragma: no cover - add-on installed without fitter on sys.path
+    MAP_NAMES = ("diffuse", "fiber_color", "fiber_direction", "highlight_width")
+
+    class FormatError(ValueError):
+        """A capture, maps folder or image that cannot be used; the text names the file."""
+
+NODE_GROUP_NAME = "Woodscan Wood BSDF"
+VARIANTS = ("osl", "node_group", "probe")
+OSL_NAMES = {"wood": "woodscan_wood", "probe": "woodscan_probe"}
+# Script-node input that receives each map's file path.
+OSL_MAP_INPUTS = {"diffuse": "DiffuseMap", "fiber_color": "FiberColorMap",
+                  "fiber_direction": "FiberDirectionMap", "highlight_width": "HighlightWidthMap"}
+# Cauchy lobe of the hair closure against the Gaussian: width and peak factors (docs/shaders.md).
+LOBE_SCALE, LOBE_PEAK = 0.8, 1.05
+
+
+class MissingMapError(FormatError):
+    """A maps folder lacks maps.json or one of the four map files."""
+
+
+# --------------------------------------------------------------------------- files
+
+def map_files(maps_dir):
+    """{map name: absolute Path} of the four maps of a maps folder, and the parsed maps.json.
+
+    Raises MissingMapError naming the missing file, FormatError for a bad maps.json.
+    """
+    folder = Path(bpy.path.abspath(str(maps_dir))).resolve()
+    doc_path = folder / "maps.json"
+    if not doc_path.is_file():
+        raise MissingMapError(f"{doc_path}: file not found (not a Woodscan maps folder)")
+    try:
+        doc = json.loads(doc_path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise FormatError(f"{doc_path}: not valid JSON ({exc})") from None
+    if not isinstance(doc, dict) or doc.get("format") != "woodscan-maps":
+        raise FormatError(f"{doc_path}: not a woodscan-maps file (\"format\" must be \"woodscan-maps\")")
+    entries = doc.get("maps") if isinstance(doc.get("maps"), dict) else {}
+    files = {}
+    for name in MAP_NAMES:
+        if name not in entries:
+            raise MissingMapError(f"{doc_path}: no {name!r} map listed under \"maps\"")
+        path = folder / str(entries[name])
+        if not path.is_file():
+            raise MissingMapError(f"{path}: {name} map file not found")
+        files[name] = path
+    return files, doc
+
+
+# --------------------------------------------------------------------------- scene settings
+
+def enable_osl(scene=None):
+    """Cycles on the CPU with OSL: what the osl and probe variants need to render."""
+    scene = scene or bpy.context.scene
+    scene.render.engine = "CYCLES"
+    scene.cycles.device = "CPU"
+    scene.cycles.shading_system = True
+
+
+@contextlib.contextmanager
+def _cycles_engine():
+    """Script nodes compile and get their sockets only while the scene's engine is Cycles."""
+    scene = bpy.context.scene
+    previous = scene.render.engine
+    scene.render.engine = "CYCLES"
+    try:
+        yield
+    finally:
+        scene.render.engine = previous
+
+
+def _osl_text(stem):
+    """The text datablock holding a shipped shader's source (created or refreshed)."""
+    source = osl_source_path(stem).read_text()
+    name = f"{stem}.osl"
+    text = bpy.data.texts.get(name)
+    if text is None:
+        text = bpy.data.texts.new(name)
+    if text.as_string() != source:
+        text.from_string(source)
+    return text
+
+
+def _script_node(tree, stem):
+    node = tree.nodes.new("ShaderNodeScript")
+    node.mode = "INTERNAL"
+    with _cycles_engine():
+        node.script = _osl_text(stem)
+    if not node.outputs:
+        raise RuntimeError(f"{stem}.osl did not compile in Cycles (no sockets on its script node); "
+                           "see the console for the OSL compiler's message")
+    return node
+
+
+# --------------------------------------------------------------------------- node math
+
+class _Builder:
+    """Math/Vector Math nodes from Python expressions: keeps the group readable."""
+
+    def __init__(self, tree):
+        self.tree = tree
+        self.count = 0
+
+    def node(self, kind, **props):
+        node = self.tree.nodes.new(kind)
+        for key, value in props.items():
+            setattr(node, key, value)
+        node.location = (200 + 170 * (self.count // 14), -120 * (self.count % 14))
+        self.count += 1
+        return node
+
+    def link(self, value, socket):
+        if isinstance(value, bpy.types.NodeSocket):
+            self.tree.links.new(value, socket)
+        else:
+            socket.default_value = value
+
+    def math(self, op, *args):
+        node = self.node("ShaderNodeMath", operation=op)
+        for socket, value in zip(node.inputs, args):
+            self.link(value, socket)
+        return node.outputs[0]
+
+    def vmath(self, op, *args, output=0):
+        node = self.node("ShaderNodeVectorMath", operation=op)
+        for socket, value in zip([s for s in node.inputs if s.enabled], args):
+            self.link(value, socket)
+        return node.outputs[output]
+
+    def add(self, a, b): return self.math("ADD", a, b)
+    def sub(self, a, b): return self.math("SUBTRACT", a, b)
+    def mul(self, a, b): return self.math("MULTIPLY", a, b)
+    def div(self, a, b): return self.math("DIVIDE", a, b)
+    def clamp(self, x, lo, hi): return self.math("MINIMUM", self.math("MAXIMUM", x, lo), hi)
+    def dot(self, a, b): return self.vmath("DOT_PRODUCT", a, b, output=1)
+    def scale(self, v, s):
+        node = self.node("ShaderNodeVectorMath", operation="SCALE")
+        self.link(v, node.inputs[0])
+        self.link(s, node.inputs["Scale"])
+        return node.outputs[0]
+
+    def combine(self, x, y, z):
+        node = self.node("ShaderNodeCombineXYZ")
+        for socket, value in zip(node.inputs, (x, y, z)):
+            self.link(value, socket)
+        return node.outputs[0]
+
+    def separate(self, v):
+        node = self.node("ShaderNodeSeparateXYZ")
+        self.link(v, node.inputs[0])
+        return node.outputs[0], node.outputs[1], node.outputs[2]
+
+
+def _mean_transmittance_fit():
+    """Quadratic in ior for <T> = int T(mu) 2 mu dmu (the OSL computes it exactly)."""
+    import numpy as np
+    etas = np.linspace(1.2, 2.0, 33)
+    mu = (np.arange(64) + 0.5) / 64
+    means = []
+    for eta in etas:
+        sin2_t = (1 - mu * mu) / (eta * eta)
+        cos_t = np.sqrt(1 - sin2_t)
+        r_s = (mu - eta * cos_t) / (mu + eta * cos_t)
+        r_p = (eta * mu - cos_t) / (eta * mu + cos_t)
+        means.append(np.mean((1 - 0.5 * (r_s ** 2 + r_p ** 2)) * 2 * mu))
+    return [float(c) for c in np.polyfit(etas, means, 2)]
+
+
+def _new_socket(group, name, in_out, socket_type, default=None, min_value=None, max_value=None):
+    socket = group.interface.new_socket(name, in_out=in_out, socket_type=socket_type)
+    if default is not None:
+        socket.default_value = default
+    if min_value is not None:
+        socket.min_value = min_value
+    if max_value is not None:
+        socket.max_value = max_value
+    return socket
+
+
+def build_node_group():
+    """The node group "Woodscan Wood BSDF" (built once; later calls return it)."""
+    group = bpy.data.node_groups.get(NODE_GROUP_NAME)
+    if group is not None and group.get("woodscan_version") == 1:
+        return group
+    if group is None:
+        group = bpy.data.node_groups.new(NODE_GROUP_NAME, "ShaderNodeTree")
+    group.nodes.clear()
+    group.interface.clear()
+    group["woodscan_version"] = 1
+    _new_socket(group, "Diffuse", "INPUT", "NodeSocketColor", (0.4, 0.25, 0.12, 1.0))
+    _new_socket(group, "Fiber Color", "INPUT", "NodeSocketColor", (0.2, 0.14, 0.08, 1.0))
+    _new_socket(group, "Fiber Direction", "INPUT", "NodeSocketVector", (1.0, 0.0, 0.0))
+    _new_socket(group, "Highlight Width", "INPUT", "NodeSocketFloat", 0.1, 0.001, 1.0)
+    _new_socket(group, "IOR", "INPUT", "NodeSocketFloat", 1.55, 1.0001, 3.0)
+    _new_socket(group, "Coat Roughness", "INPUT", "NodeSocketFloat", 0.05, 0.0, 1.0)
+    _new_socket(group, "Coat Weight", "INPUT", "NodeSocketFloat", 1.0, 0.0, 10.0)
+    _new_socket(group, "Fiber Gain", "INPUT", "NodeSocketFloat", 1.0, 0.0, 100.0)
+    _new_socket(group, "Diffuse Gain", "INPUT", "NodeSocketFloat", 1.0, 0.0, 100.0)
+    _new_socket(group, "Nominal Incidence", "INPUT", "NodeSocketFloat", 60.0, 0.0, 89.0)
+    _new_socket(group, "BSDF", "OUTPUT", "NodeSocketShader")
+
+    b = _Builder(group)
+    inputs = b.node("NodeGroupInput")
+    inputs.location = (-300, 0)
+    outputs = b.node("NodeGroupOutput")
+    outputs.location = (4200, 0)
+    src = inputs.outputs
+    eta = b.math("MAXIMUM", src["IOR"], 1.0001)
+
+    # UV tangent frame (SPEC section 1): x = +U, y = +V, z = shading normal.
+    geometry = b.node("ShaderNodeNewGeometry")
+    tangent = b.node("ShaderNodeTangent", direction_type="UV_MAP")
+    normal = geometry.outputs["Normal"]
+    raw_t = tangent.outputs["Tangent"]
+    frame_x = b.vmath("NORMALIZE", b.vmath("SUBTRACT", raw_t, b.scale(normal, b.dot(raw_t, normal))))
+    frame_y = b.vmath("CROSS_PRODUCT", normal, frame_x)
+    wo_world = geometry.outputs["Incoming"]
+    wo_x, wo_y = b.dot(wo_world, frame_x), b.dot(wo_world, frame_y)
+    wo_z = b.math("MAXIMUM", b.dot(wo_world, normal), 1e-4)
+    u = b.vmath("NORMALIZE", src["Fiber Direction"])
+    u_x, u_y, u_z = b.separate(u)
+    beta = b.math("MAXIMUM", src["Highlight Width"], 1e-3)
+
+    # <T>: mean transmittance (quadratic fit in ior); T(wo) = 1 - Fresnel(view).
+    c2, c1, c0 = _mean_transmittance_fit()
+    t_mean = b.add(b.mul(b.add(b.mul(eta, c2), c1), eta), c0)
+    fresnel = b.node("ShaderNodeFresnel")
+    b.link(eta, fresnel.inputs["IOR"])
+    t_o = b.sub(1.0, fresnel.outputs[0])
+
+    diffuse_bsdf = b.node("ShaderNodeBsdfDiffuse")
+    diffuse_scale = b.mul(b.mul(src["Diffuse Gain"], t_mean), t_o)
+    b.link(b.scale(src["Diffuse"], diffuse_scale), diffuse_bsdf.inputs["Color"])
+
+    # Fiber cone, as woodscan_wood.osl (comments there).
+    wz0 = b.math("COSINE", b.math("RADIANS", b.clamp(src["Nominal Incidence"], 0.0, 89.0)))
+    eta2 = b.mul(eta, eta)
+    ct0 = b.math("SQRT", b.sub(1.0, b.div(b.sub(1.0, b.mul(wz0, wz0)), eta2)))
+    lin_b = b.div(wz0, b.mul(eta2, ct0))
+    lin_a = b.sub(ct0, b.mul(lin_b, wz0))
+    tl = b.combine(b.div(u_x, eta), b.div(u_y, eta), b.mul(lin_b, u_z))
+    tl_len = b.math("MAXIMUM", b.vmath("LENGTH", tl, output=1), 1e-4)
+    t_local = b.scale(tl, b.div(1.0, tl_len))
+    tl_x, tl_y, tl_z = b.separate(t_local)
+    hair_t = b.vmath("NORMALIZE", b.vmath("ADD", b.vmath("ADD", b.scale(frame_x, tl_x), b.scale(frame_y, tl_y)),
+                                          b.scale(normal, tl_z)))
+    lin_c = b.mul(lin_a, u_z)
+    s_oz = b.math("SQRT", b.math("MAXIMUM", b.sub(1.0, b.div(b.add(b.mul(wo_x, wo_x), b.mul(wo_y, wo_y)), eta2)), 0.0))
+    s_dot_u = b.add(b.div(b.add(b.mul(wo_x, u_x), b.mul(wo_y, u_y)), eta), b.mul(s_oz, u_z))
+    psi_o = b.math("ARCSINE", b.clamp(s_dot_u, -1.0, 1.0))
+    t_dot_wo = b.add(b.add(b.mul(tl_x, wo_x), b.mul(tl_y, wo_y)), b.mul(tl_z, wo_z))
+    theta_r = b.math("ARCSINE", b.clamp(t_dot_wo, -1.0, 1.0))
+    sin_ti = b.div(b.sub(b.mul(b.math("SINE", psi_o), -1.0), lin_c), tl_len)
+    theta_i = b.math("ARCSINE", b.clamp(sin_ti, -0.985, 0.985))
+    offset = b.mul(b.add(theta_i, theta_r), 0.5)
+    cos_psi_o = b.math("COSINE", psi_o)
+    cos_ti = b.math("COSINE", theta_i)
+    kappa = b.div(cos_psi_o, b.mul(tl_len, cos_ti))
+    spread = b.math("MINIMUM", b.mul(b.mul(kappa, beta), 0.5), 0.6)
+    r_h = b.clamp(b.mul(spread, LOBE_SCALE), 0.001, 1.0)
+    peak = b.mul(b.mul(2.0 * LOBE_PEAK, t_mean), t_o)
+    peak = b.div(b.mul(peak, b.mul(cos_ti, cos_ti)),
+                 b.mul(b.mul(beta, math.sqrt(2 * math.pi)), b.mul(cos_psi_o, cos_psi_o)))
+    hi = b.div(b.sub(b.mul(b.add(theta_r, math.pi / 2), 0.5), offset), r_h)
+    lo = b.div(b.sub(b.mul(b.sub(theta_r, math.pi / 2), 0.5), offset), r_h)
+    norm_h = b.sub(b.math("ARCTANGENT", hi), b.math("ARCTANGENT", lo))
+    weight = b.mul(b.mul(peak, 2.0), b.mul(r_h, norm_h))
+    fiber = b.node("ShaderNodeBsdfHair", component="Reflection")
+    b.link(b.scale(b.scale(src["Fiber Color"], src["Fiber Gain"]), weight), fiber.inputs["Color"])
+    b.link(b.mul(offset, -1.0), fiber.inputs["Offset"])  # the node hands -Offset to the closure
+    b.link(r_h, fiber.inputs["RoughnessU"])
+    b.link(0.5, fiber.inputs["RoughnessV"])
+    b.link(hair_t, fiber.inputs["Tangent"])
+
+    # Clear coat: GGX with Fresnel at the ior, taken at the view angle (h ~ N near the lobe).
+    glossy = b.node("ShaderNodeBsdfGlossy", distribution="GGX")
+    b.link(b.math("SQRT", b.math("MAXIMUM", src["Coat Roughness"], 0.0)), glossy.inputs["Roughness"])
+    b.link(b.scale(b.combine(1.0, 1.0, 1.0), b.mul(src["Coat Weight"], fresnel.outputs[0])), glossy.inputs["Color"])
+
+    body = b.node("ShaderNodeAddShader")
+    b.link(diffuse_bsdf.outputs[0], body.inputs[0])
+    b.link(fiber.outputs[0], body.inputs[1])
+    total = b.node("ShaderNodeAddShader")
+    b.link(body.outputs[0], total.inputs[0])
+    b.link(glossy.outputs[0], total.inputs[1])
+    b.link(total.outputs[0], outputs.inputs["BSDF"])
+    return group
+
+
+# --------------------------------------------------------------------------- materials
+
+def _load_image(path, relative_paths, pack):
+    image = bpy.data.images.load(str(path), check_existing=True)
+    image.colorspace_settings.is_data = True  # maps are data, never colour-managed
+    if relative_paths and bpy.data.filepath:
+        with contextlib.suppress(ValueError):  # other drive on Windows
+            image.filepath = bpy.path.relpath(str(path))
+    if pack and not image.packed_file:
+        image.pack()
+    return image
+
+
+def _uv_and_tangent(tree, script):
+    uv = tree.nodes.new("ShaderNodeUVMap")
+    uv.location = (script.location.x - 400, script.location.y - 300)
+    tangent = tree.nodes.new("ShaderNodeTangent")
+    tangent.direction_type = "UV_MAP"
+    tangent.location = (script.location.x - 400, script.location.y - 450)
+    tree.links.new(uv.outputs["UV"], script.inputs["UV"])
+    tree.links.new(tangent.outputs["Tangent"], script.inputs["Tangent"])
+
+
+def make_material(maps_dir, variant="osl", name=None, ior=None, coat_roughness=0.05, coat_weight=1.0,
+                  fiber_gain=1.0, diffuse_gain=1.0, relative_paths=True, pack=False):
+    """A material showing the maps folder ``maps_dir`` (SPEC section 4).
+
+    variant: "osl" (Cycles OSL artist BSDF), "node_group" (stock nodes, Cycles
+    and EEVEE) or "probe" (exact one-light emission, see set_probe_light).
+    ior: None takes maps.json's "ior". The osl and probe variants switch the
+    current scene to Cycles on the CPU with OSL (:func:`enable_osl`).
+    Raises MissingMapError naming the file when a map is missing.
+    """
+    if variant not in VARIANTS:
+        raise ValueError(f"variant must be one of {VARIANTS}, got {variant!r}")
+    files, doc = map_files(maps_dir)
+    if ior is None:
+        ior = float(doc.get("ior", 1.55))
+    material = bpy.data.materials.new(name or f"Woodscan {Path(files['diffuse']).parent.name}")
+    if material.node_tree is None:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", DeprecationWarning)
+            material.use_nodes = True
+    tree = material.node_tree
+    tree.nodes.clear()
+    output = tree.nodes.new("ShaderNodeOutputMaterial")
+    output.location = (400, 0)
+    material["woodscan_maps_dir"] = str(files["diffuse"].parent)
+    material["woodscan_variant"] = variant
+
+    if variant in ("osl", "probe"):
+        enable_osl()
+        script = _script_node(tree, OSL_NAMES["wood" if variant == "osl" else "probe"])
+        script.location = (100, 0)
+        for map_name, socket in OSL_MAP_INPUTS.items():
+            script.inputs[socket].default_value = str(files[map_name])
+        script.inputs["Ior"].default_value = ior
+        script.inputs["CoatRoughness"].default_value = coat_roughness
+        script.inputs["CoatWeight"].default_value = coat_weight
+        if variant == "osl":
+            script.inputs["FiberGain"].default_value = fiber_gain
+            script.inputs["DiffuseGain"].default_value = diffuse_gain
+        _uv_and_tangent(tree, script)
+        tree.links.new(script.outputs[0], output.inputs["Surface"])
+        return material
+
+    group_node = tree.nodes.new("ShaderNodeGroup")
+    group_node.node_tree = build_node_group()
+    group_node.location = (100, 0)
+    sockets = {"diffuse": "Diffuse", "fiber_color": "Fiber Color",
+               "fiber_direction": "Fiber Direction", "highlight_width": "Highlight Width"}
+    for index, (map_name, socket) in enumerate(sockets.items()):
+        texture = tree.nodes.new("ShaderNodeTexImage")
+        texture.location = (-350, 300 - 280 * index)
+        texture.image = _load_image(files[map_name], relative_paths, pack)
+        texture.interpolation = "Linear"
+        texture.extension = "EXTEND"
+        texture.label = map_name
+        tree.links.new(texture.outputs["Color"], group_node.inputs[socket])
+    group_node.inputs["IOR"].default_value = ior
+    group_node.inputs["Coat Roughness"].default_value = coat_roughness
+    group_node.inputs["Coat Weight"].default_value = coat_weight
+    group_node.inputs["Fiber Gain"].default_value = fiber_gain
+    group_node.inputs["Diffuse Gain"].default_value = diffuse_gain
+    tree.links.new(group_node.outputs["BSDF"], output.inputs["Surface"])
+    return material
+
+
+def set_probe_light(material, position_m, intensity_rgb):
+    """Point the probe material's one light at ``position_m`` (world, metres) with RGB intensity."""
+    for node in material.node_tree.nodes:
+        if node.bl_idname == "ShaderNodeScript" and "LightPosition" in node.inputs:
+            node.inputs["LightPosition"].default_value = [float(v) for v in position_m]
+            rgb = [float(v) for v in intensity_rgb]
+            socket = node.inputs["LightIntensity"]
+            socket.default_value = rgb if len(socket.default_value) == 3 else rgb + [1.0]
+            return
+    raise ValueError(f"material {material.name!r} is not a Woodscan probe material (make_material(..., variant='probe'))")
+

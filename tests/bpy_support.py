@@ -1,0 +1,71 @@
+"""Set-up shared by every test that imports ``bpy`` as a module.
+
+Import this module before anything else that imports ``bpy`` or the pip
+OpenImageIO (``fitter.formats``):
+
+- ``BLENDER_USER_RESOURCES`` points at a throw-away folder, so tests never
+  read or write the user's Blender configuration;
+- Blender's bundled ``oslquery`` (and the bundled OpenImageIO it links
+  against) are imported once, right after ``bpy``: OSL script nodes only get
+  their sockets when ``oslquery`` is importable, and it must load before the
+  pip OpenImageIO wheel takes the module name.
+
+``bpy_available()`` says whether bpy could be imported; tests skip on False.
+"""
+from __future__ import annotations
+
+import atexit
+import os
+import shutil
+import sys
+import tempfile
+from pathlib import Path
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+if str(REPO_ROOT) not in sys.path:
+    sys.path.insert(0, str(REPO_ROOT))
+
+_user_resources = tempfile.mkdtemp(prefix="woodscan-blender-user-")
+atexit.register(shutil.rmtree, _user_resources, ignore_errors=True)
+os.environ.setdefault("BLENDER_USER_RESOURCES", _user_resources)
+
+try:
+    import bpy  # noqa: F401
+except ImportError as exc:  # pragma: no cover - only without the bpy wheel
+    bpy = None
+    BPY_IMPORT_ERROR = str(exc)
+else:
+    BPY_IMPORT_ERROR = ""
+
+OSLQUERY_AVAILABLE = False
+if bpy is not None and "oslquery" not in sys.modules:
+    _bundled = Path(bpy.utils.system_resource("PYTHON")) / "lib" / f"python{sys.version_info[0]}.{sys.version_info[1]}" / "site-packages"
+    if "OpenImageIO" in sys.modules:
+        # Too late for the recipe: the pip OpenImageIO is already loaded.
+        OSL_QUERY_ERROR = "OpenImageIO was imported before tests/bpy_support.py"
+    else:
+        sys.path.insert(0, str(_bundled))
+        try:
+            import OpenImageIO  # noqa: F401 - the bundled one, which oslquery links against
+            import oslquery  # noqa: F401
+            OSLQUERY_AVAILABLE = True
+            OSL_QUERY_ERROR = ""
+        except ImportError as exc:  # pragma: no cover
+            OSL_QUERY_ERROR = str(exc)
+        finally:
+            sys.path.remove(str(_bundled))
+elif bpy is not None:
+    OSLQUERY_AVAILABLE = True
+    OSL_QUERY_ERROR = ""
+else:
+    OSL_QUERY_ERROR = BPY_IMPORT_ERROR
+
+
+def bpy_available():
+    return bpy is not None
+
+
+def clean_file():
+    """Start from Blender's empty factory file (no cube, camera or light)."""
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    return bpy.context.scene

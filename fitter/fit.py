@@ -241,6 +241,7 @@ def symmetry_axis(grey, rings, samples=0, penalty=0.5, newton_steps=2):
 
 # --------------------------------------------------------------------------- IRLS Gaussian (Guo 2011)
 
+@np.errstate(over="ignore", invalid="ignore", divide="ignore")
 def irls_gaussian(x, y, iterations=10, tolerance=0.01, kappa=-1e-3, keep=40):
     """Fit y ~ A exp(-(x - mu)^2 / (2 sigma^2)) by Guo's iteratively reweighted
     log-parabola fit: weights y^2 first, then the previous fit's values squared;
@@ -438,9 +439,10 @@ def fit_band(signal, geom, ior, rings, options):
         beta = np.clip(sigma * np.cos(elevation), *BETA_RANGE)
         bad = ~np.isfinite(elevation) | ~np.isfinite(beta)
         elevation, beta = np.where(bad, 0.0, elevation), np.where(bad, 0.2, beta)
-        lobe, _, _ = lobe_and_gradient(s_in, s_out, azimuth, elevation, np.log(beta), gradient=False)
+        lobe, _, psi_h = lobe_and_gradient(s_in, s_out, azimuth, elevation, np.log(beta), gradient=False)
         k_d, k_f, rss = solve_colours(signal, diffuse_basis, t_io * lobe, energy)
-        trial = dict(azimuth=azimuth, elevation=elevation, log_beta=np.log(beta), k_d=k_d, k_f=k_f, rss=rss, steps=steps)
+        trial = dict(azimuth=azimuth, elevation=elevation, log_beta=np.log(beta), k_d=k_d, k_f=k_f, rss=rss,
+                     steps=steps, lobe=lobe, psi_h=psi_h)
         if best is None:
             best = trial
         else:
@@ -448,13 +450,13 @@ def fit_band(signal, geom, ior, rings, options):
             best = {key: np.where(better.reshape((-1,) + (1,) * (val.ndim - 1)), val, best[key]) for key, val in trial.items()}
 
     params = np.stack([best["azimuth"], best["elevation"], best["log_beta"]], -1).astype(np.float64)
-    k_d, k_f, rss = best["k_d"], best["k_f"], best["rss"]
+    k_d, k_f, rss, lobe, psi_h = best["k_d"], best["k_f"], best["rss"], best["lobe"], best["psi_h"]
     refine_steps = np.zeros(signal.shape[0], np.int32)
     if options.refine_iterations > 0:
-        params, k_d, k_f, rss, refine_steps = refine(signal, energy, s_in, s_out, t_io, diffuse_basis, params,
-                                                      k_d, k_f, rss, options.refine_iterations)
+        params, k_d, k_f, rss, refine_steps, lobe, psi_h = refine(
+            signal, energy, s_in, s_out, t_io, diffuse_basis, params, k_d, k_f, rss, lobe, psi_h,
+            options.refine_iterations)
 
-    lobe, _, psi_h = lobe_and_gradient(s_in, s_out, params[:, 0], params[:, 1], params[:, 2], gradient=False)
     fiber_signal = (k_f.mean(-1)[:, None] * t_io * lobe).max(axis=-1)
     level = np.maximum(grey.mean(axis=-1), 1e-12)
     rms = np.sqrt(rss / (signal.shape[1] * 3))
@@ -464,7 +466,7 @@ def fit_band(signal, geom, ior, rings, options):
                       (rms / level).astype(np.float32), best["steps"], refine_steps)
 
 
-def refine(signal, energy, s_in, s_out, t_io, diffuse_basis, params, k_d, k_f, rss, iterations):
+def refine(signal, energy, s_in, s_out, t_io, diffuse_basis, params, k_d, k_f, rss, lobe, psi_h, iterations):
     """Batched Levenberg-Marquardt on the full model (SPEC section 2).
 
     The unknowns of one pixel are (azimuth, elevation, log beta) and the six
@@ -473,44 +475,58 @@ def refine(signal, energy, s_in, s_out, t_io, diffuse_basis, params, k_d, k_f, r
     in closed form (they share one 2 x 2 matrix across channels), leaving a
     3 x 3 system per pixel. Then the colours are re-solved exactly (non-negative
     least squares) at the new axis and width: variable projection. A step is
-    kept only where it lowers the residual.
+    kept only where it lowers the residual; a pixel leaves the batch once a
+    step gains less than 1e-5 of its residual or three steps in a row fail.
+    Returns the new parameters, colours, residuals, accepted steps per pixel,
+    and the lobe and psi_h (P, n) at the returned parameters.
     """
     pixels, n = signal.shape[:2]
+    per_pixel = lambda a, idx: a[idx] if a.shape[0] == pixels else a  # noqa: E731
+    params, k_d, k_f, rss = params.copy(), k_d.copy(), k_f.copy(), rss.copy()
+    lobe, psi_h = lobe.copy(), psi_h.copy()
     damping = np.full(pixels, 1e-3)
+    failures = np.zeros(pixels, np.int32)
     steps = np.zeros(pixels, np.int32)
     lo = np.array([-np.inf, -ELEVATION_LIMIT, math.log(BETA_RANGE[0])])
     hi = np.array([np.inf, ELEVATION_LIMIT, math.log(BETA_RANGE[1])])
-    d = np.broadcast_to(diffuse_basis, (pixels, n))
-    dd = np.sum(diffuse_basis.astype(np.float64) ** 2, axis=-1) * np.ones(pixels)
-    dy = _project(diffuse_basis, signal)
+    dd_all = np.sum(diffuse_basis.astype(np.float64) ** 2, axis=-1) * np.ones(pixels)
+    dy_all = _project(diffuse_basis, signal)
+    # Matte pixels (no fiber colour) have no highlight to refine.
+    active = np.flatnonzero(k_f.max(axis=-1) > 0)
     for _ in range(iterations):
-        lobe, grad, _ = lobe_and_gradient(s_in, s_out, params[:, 0], params[:, 1], params[:, 2])
-        f = t_io * lobe                                                    # (P, n)
-        g = t_io[..., None] * grad                                         # (P, n, 3) = T dh/dp
+        if active.size == 0:
+            break
+        y, e = signal[active], energy[active]
+        si, so, t, db = per_pixel(s_in, active), per_pixel(s_out, active), per_pixel(t_io, active), per_pixel(diffuse_basis, active)
+        p, kd, kf, r0 = params[active], k_d[active], k_f[active], rss[active]
+        dd, dy, lam = dd_all[active], dy_all[active], damping[active]
+        count = active.size
+        current, grad, _ = lobe_and_gradient(si, so, p[:, 0], p[:, 1], p[:, 2])
+        f = t * current                                                    # (A, n)
+        g = t[..., None] * grad                                            # (A, n, 3) = T dh/dp
+        d = np.broadcast_to(db, (count, n))
         # One batched product gives every moment the normal equations need.
-        basis = np.concatenate([g, d[..., None], f[..., None]], axis=-1)  # (P, n, 5)
+        basis = np.concatenate([g, d[..., None], f[..., None]], axis=-1)  # (A, n, 5)
         basis_t = basis.transpose(0, 2, 1)
-        gram = np.matmul(basis_t, basis).astype(np.float64)                # (P, 5, 5)
-        moments = np.matmul(basis_t, signal).astype(np.float64)            # (P, 5, 3)
-        kd64, kf64 = k_d.astype(np.float64), k_f.astype(np.float64)
+        gram = np.matmul(basis_t, basis).astype(np.float64)                # (A, 5, 5)
+        moments = np.matmul(basis_t, y).astype(np.float64)                 # (A, 5, 3)
+        kd64, kf64 = kd.astype(np.float64), kf.astype(np.float64)
         gg, gd, gf = gram[:, :3, :3], gram[:, :3, 3], gram[:, :3, 4]
         df, ff = gram[:, 3, 4], gram[:, 4, 4]
-        fy = moments[:, 4, :]
         # Residual r_c = y_c - k_d,c d - k_f,c f; J^T r for p and for each colour.
         gr = moments[:, :3, :] - gd[..., None] * kd64[:, None, :] - gf[..., None] * kf64[:, None, :]
         dr = dy - kd64 * dd[:, None] - kf64 * df[:, None]
-        fr = fy - kd64 * df[:, None] - kf64 * ff[:, None]
+        fr = moments[:, 4, :] - kd64 * df[:, None] - kf64 * ff[:, None]
         wsum = np.sum(kf64 * kf64, axis=-1)
         a_pp = gg * wsum[:, None, None]
         b_p = np.einsum("pic,pc->pi", gr, kf64)
-        lam = damping
         diag_p = np.maximum(np.diagonal(a_pp, axis1=1, axis2=2), 1e-30)
         a_pp = a_pp + (lam[:, None] * diag_p)[:, :, None] * np.eye(3)
         bdd, bff, bdf = dd * (1 + lam) + 1e-30, ff * (1 + lam) + 1e-30, df
         det = bdd * bff - bdf * bdf
         inv = np.stack([np.stack([bff, -bdf], -1), np.stack([-bdf, bdd], -1)], -2) / det[:, None, None]
-        cross = np.stack([gd, gf], -1)                                     # (P, 3, 2)
-        cross_inv = np.matmul(cross, inv)                                  # (P, 3, 2)
+        cross = np.stack([gd, gf], -1)                                     # (A, 3, 2)
+        cross_inv = np.matmul(cross, inv)                                  # (A, 3, 2)
         schur = a_pp - np.matmul(cross_inv, cross.transpose(0, 2, 1)) * wsum[:, None, None]
         colour_rhs = np.stack([np.sum(kf64 * dr, -1), np.sum(kf64 * fr, -1)], -1)   # sum_c k_f,c b_c
         rhs = b_p - np.einsum("pij,pj->pi", cross_inv, colour_rhs)
@@ -518,17 +534,20 @@ def refine(signal, energy, s_in, s_out, t_io, diffuse_basis, params, k_d, k_f, r
         delta = np.where(np.isfinite(delta), delta, 0.0)
         delta[:, :2] = np.clip(delta[:, :2], -0.3, 0.3)
         delta[:, 2] = np.clip(delta[:, 2], -0.7, 0.7)
-        trial = np.clip(params + delta, lo, hi)
-        trial_lobe, _, _ = lobe_and_gradient(s_in, s_out, trial[:, 0], trial[:, 1], trial[:, 2], gradient=False)
-        trial_kd, trial_kf, trial_rss = solve_colours(signal, diffuse_basis, t_io * trial_lobe, energy)
-        better = trial_rss < rss
-        params = np.where(better[:, None], trial, params)
-        k_d = np.where(better[:, None], trial_kd, k_d)
-        k_f = np.where(better[:, None], trial_kf, k_f)
-        rss = np.where(better, trial_rss, rss)
-        damping = np.clip(np.where(better, damping / 5, damping * 5), 1e-9, 1e9)
-        steps += better
-    return params, k_d, k_f, rss, steps
+        trial = np.clip(p + delta, lo, hi)
+        trial_lobe, _, trial_psi_h = lobe_and_gradient(si, so, trial[:, 0], trial[:, 1], trial[:, 2], gradient=False)
+        trial_kd, trial_kf, trial_rss = solve_colours(y, db, t * trial_lobe, e)
+        better = trial_rss < r0
+        won = np.flatnonzero(better)
+        keep = active[won]
+        params[keep], k_d[keep], k_f[keep], rss[keep] = trial[won], trial_kd[won], trial_kf[won], trial_rss[won]
+        lobe[keep], psi_h[keep] = trial_lobe[won], trial_psi_h[won]
+        damping[active] = np.clip(np.where(better, lam / 5, lam * 5), 1e-9, 1e9)
+        failures[active] = np.where(better, 0, failures[active] + 1)
+        steps[keep] += 1
+        converged = (better & (r0 - trial_rss < 1e-5 * r0)) | (failures[active] >= 3)
+        active = active[~converged]
+    return params, k_d, k_f, rss, steps, lobe, psi_h
 
 
 # --------------------------------------------------------------------------- the whole capture

@@ -149,6 +149,8 @@ def atomic_folder(target):
 
 def _load_json(path, kind):
     path = Path(path)
+    if path.suffix != ".json" and not path.exists():
+        raise FormatError(f"{path}: {kind} folder not found")
     if path.is_dir():
         path = path / f"{kind}.json"
     if not path.is_file():

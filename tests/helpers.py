@@ -1,7 +1,5 @@
 """Shared helpers for the fitter tests: simulate a small capture and score a fit."""
-import numpy as np
-
-from fitter import fit, rig, simulate, synth
+from fitter import evaluate, fit, rig, simulate, synth
 
 
 def simulate_capture(folder, preset="oak", size=40, noise=0.02, seed=0, **rig_options):
@@ -11,22 +9,12 @@ def simulate_capture(folder, preset="oak", size=40, noise=0.02, seed=0, **rig_op
     return maps
 
 
-def fiber_angle_deg(fitted, truth):
-    dot = np.abs(np.sum(fitted * truth, axis=-1))
-    return np.degrees(np.arccos(np.clip(dot, 0, 1)))
-
-
 def errors(fitted, truth):
     """Median/p95 errors over pixels that have a fiber highlight in the truth."""
-    fiber = truth.fiber_color.mean(-1) > 0
-    angle = fiber_angle_deg(fitted.fiber_direction, truth.fiber_direction)[fiber]
-    rel = lambda a, b: np.abs(a - b) / np.maximum(np.abs(b), 1e-6)  # noqa: E731
-    return {
-        "fiber_median": float(np.median(angle)), "fiber_p95": float(np.percentile(angle, 95)),
-        "width_median": float(np.median(rel(fitted.highlight_width, truth.highlight_width)[fiber])),
-        "diffuse_median": float(np.median(rel(fitted.diffuse, truth.diffuse))),
-        "fiber_color_median": float(np.median(rel(fitted.fiber_color, truth.fiber_color)[fiber])),
-    }
+    s = evaluate.score(fitted, truth)
+    return {"fiber_median": s["fiber_deg_median"], "fiber_p95": s["fiber_deg_p95"],
+            "width_median": s["width_rel_median"], "diffuse_median": s["diffuse_rel_median"],
+            "fiber_color_median": s["fiber_color_rel_median"], "rerender_5": s["rerender_under_5pct"]}
 
 
 def run_fit(folder, **options):

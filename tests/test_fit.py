@@ -4,7 +4,7 @@ import math
 import numpy as np
 import pytest
 
-from fitter import fit, formats, model, rig, simulate, synth
+from fitter import evaluate, fit, formats, rig, synth
 from helpers import errors, run_fit, simulate_capture
 
 
@@ -66,10 +66,11 @@ def test_noisy_capture_meets_accuracy_targets(tmp_path, preset):
     maps, _ = run_fit(tmp_path / "cap")
     elevation = np.degrees(np.arcsin(truth.fiber_direction[..., 2]))
     near_plane = (elevation <= 12) & (truth.fiber_color.mean(-1) > 0)
-    angle = np.degrees(np.arccos(np.clip(np.abs(np.sum(maps.fiber_direction * truth.fiber_direction, -1)), 0, 1)))[near_plane]
+    angle = evaluate.fiber_angle_deg(maps.fiber_direction, truth.fiber_direction)[near_plane]
     assert np.median(angle) <= 0.2 and np.percentile(angle, 95) <= 1.0
     e = errors(maps, truth)
     assert e["width_median"] <= 0.02 and e["diffuse_median"] <= 0.02 and e["fiber_color_median"] <= 0.02
+    assert e["rerender_5"] >= 0.98
 
 
 def test_tilted_fibers(tmp_path):

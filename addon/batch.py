@@ -1,0 +1,227 @@
+"""Woodscan without the user interface: the add-on's operators from the command line.
+
+    blender -b --factory-startup --python-exit-code 1 --python addon/batch.py -- COMMAND ...
+    .venv/bin/python -m addon.batch COMMAND ...          (bpy as a module, repository root)
+
+Commands (``--help`` on each for every option):
+
+    sample   -o MAPS_DIR [--preset oak --seed 0 --size 64 --pitch-mm 0.1]
+    simulate -o CAPTURE_DIR (--maps MAPS_DIR | --preset oak --size 64) [--renderer cycles|numpy
+             --leds 100 --incidence 60 | --ring-height M, --radius 0.25 --camera orthographic
+             --camera-height 0.5 --noise 0 --bits 0 --samples 1 --save FILE.blend]
+    fit      CAPTURE_DIR -o MAPS_DIR [--fast | --refine 8]
+    apply    MAPS_DIR -o OUT.blend [--blend IN.blend --objects A,B --variant osl|node_group --pack ...]
+    export   MAPS_DIR -o SCENE_DIR [--preview | --blend IN.blend --objects A,B] [--spp 64]
+
+Exit status 0 on success, 1 when an operator fails (its one-line error on
+stderr), 2 for bad arguments. Progress lines go to stderr.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+
+
+def _prepare_bpy_module():
+    """With bpy as a Python module, load Blender's bundled OpenImageIO + oslquery first:
+    OSL script nodes only get their sockets when oslquery imports (tests/bpy_support.py)."""
+    import bpy
+    if bpy.app.binary_path or "oslquery" in sys.modules or "OpenImageIO" in sys.modules:
+        return
+    version = f"python{sys.version_info[0]}.{sys.version_info[1]}"
+    bundled = str(Path(bpy.utils.system_resource("PYTHON")) / "lib" / version / "site-packages")
+    sys.path.insert(0, bundled)
+    try:
+        import OpenImageIO  # noqa: F401
+        import oslquery  # noqa: F401
+    except ImportError:
+        pass  # OSL materials will then fail with their own clear message
+    finally:
+        sys.path.remove(bundled)
+
+
+def _register_addon():
+    """Register the add-on from this repository (not an installed copy); return its module."""
+    if str(REPO_ROOT) not in sys.path:
+        sys.path.insert(0, str(REPO_ROOT))
+    import importlib
+    addon = importlib.import_module("addon")
+    import bpy
+    if not hasattr(bpy.types.Scene, "woodscan"):
+        addon.register()
+    return addon
+
+
+def build_parser():
+    parser = argparse.ArgumentParser(prog="woodscan-batch", description=__doc__.split("\n")[0],
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    def sample_options(p, required_out=True):
+        p.add_argument("--preset", default="oak", choices=["oak", "walnut", "maple", "mahogany", "tilted"])
+        p.add_argument("--seed", type=int, default=0)
+        p.add_argument("--size", type=int, default=64, help="width and height, pixels")
+        p.add_argument("--pitch-mm", type=float, default=0.1, help="pixel pitch, millimetres")
+
+    p = sub.add_parser("sample", help="write synthetic wood maps")
+    p.add_argument("-o", "--output", required=True, help="maps folder to write")
+    sample_options(p)
+
+    p = sub.add_parser("simulate", help="simulate a capture of a sample under the LED rig")
+    p.add_argument("-o", "--output", required=True, help="capture folder to write")
+    p.add_argument("--maps", help="maps folder of the sample (default: synthesise one, see --preset)")
+    sample_options(p)
+    p.add_argument("--renderer", default="cycles", choices=["cycles", "numpy"])
+    p.add_argument("--samples", type=int, default=1, help="Cycles samples per pixel")
+    p.add_argument("--leds", type=int, default=100)
+    ring = p.add_mutually_exclusive_group()
+    ring.add_argument("--incidence", type=float, default=60.0, help="ring incidence, degrees")
+    ring.add_argument("--ring-height", type=float, help="ring height above the sample, metres")
+    p.add_argument("--radius", type=float, default=0.25, help="ring radius, metres")
+    p.add_argument("--camera", default="orthographic", choices=["orthographic", "pinhole"])
+    p.add_argument("--camera-height", type=float, default=0.5, help="metres")
+    p.add_argument("--intensity", type=float, default=1.0, help="LED intensity, W/sr")
+    p.add_argument("--noise", type=float, default=0.0, help="relative noise, e.g. 0.02")
+    p.add_argument("--bits", type=int, default=0, help="quantise to this many bits (0: off)")
+    p.add_argument("--save", help="also save the .blend with the rig")
+
+    p = sub.add_parser("fit", help="fit maps to a capture folder")
+    p.add_argument("capture", help="capture folder")
+    p.add_argument("-o", "--output", required=True, help="maps folder to write")
+    p.add_argument("--fast", action="store_true", help="thesis method only, no refinement")
+    p.add_argument("--refine", type=int, default=8, help="refinement iterations")
+
+    p = sub.add_parser("apply", help="put the wood material on objects and save a .blend")
+    p.add_argument("maps", help="maps folder")
+    p.add_argument("-o", "--output", required=True, help=".blend to write")
+    p.add_argument("--blend", help=".blend to open first (default: an empty file with a preview plane)")
+    p.add_argument("--objects", default="", help="comma-separated object names (default: all meshes)")
+    p.add_argument("--variant", default="osl", choices=["osl", "node_group"])
+    p.add_argument("--ior", type=float, default=0.0, help="finish index (0: the maps' own)")
+    p.add_argument("--coat-roughness", type=float, default=0.05)
+    p.add_argument("--coat-weight", type=float, default=1.0)
+    p.add_argument("--fiber-gain", type=float, default=1.0)
+    p.add_argument("--diffuse-gain", type=float, default=1.0)
+    p.add_argument("--absolute-paths", action="store_true", help="image paths absolute, not relative")
+    p.add_argument("--pack", action="store_true", help="pack the map images into the .blend")
+
+    p = sub.add_parser("export", help="write a Mitsuba 3 scene")
+    p.add_argument("maps", help="maps folder")
+    p.add_argument("-o", "--output", required=True, help="scene folder to write")
+    p.add_argument("--preview", action="store_true", help="a flat preview plane instead of objects")
+    p.add_argument("--blend", help=".blend whose objects, camera and lights are exported")
+    p.add_argument("--objects", default="", help="comma-separated object names (default: all meshes)")
+    p.add_argument("--spp", type=int, default=64)
+    return parser
+
+
+def _call(operator, **kwargs):
+    """Run an operator; True on FINISHED. bpy.ops raises on an ERROR report: print it, one line."""
+    try:
+        result = operator(**kwargs)
+    except RuntimeError as exc:
+        print(f"woodscan: {str(exc).strip()}", file=sys.stderr)
+        return False
+    return "FINISHED" in result
+
+
+def _all_meshes():
+    import bpy
+    return ",".join(obj.name for obj in bpy.data.objects if obj.type == "MESH")
+
+
+def _preview_plane():
+    """A 10 cm plane with UVs, a camera and a light: something to put the material on."""
+    import math
+    import bpy
+    bpy.ops.mesh.primitive_plane_add(size=0.1)
+    plane = bpy.context.active_object
+    plane.name = "Woodscan Preview"
+    bpy.ops.object.camera_add(location=(0.0, -0.16, 0.16), rotation=(math.radians(45), 0.0, 0.0))
+    bpy.context.scene.camera = bpy.context.active_object
+    bpy.ops.object.light_add(type="POINT", location=(0.1, -0.05, 0.15))
+    bpy.context.active_object.data.energy = 5.0
+    return plane
+
+
+def run(args):
+    import bpy
+    ops = bpy.ops.woodscan
+    if args.command in ("apply", "export") and args.blend:
+        bpy.ops.wm.open_mainfile(filepath=str(Path(args.blend).resolve()))
+    else:
+        bpy.ops.wm.read_factory_settings(use_empty=True)
+    bpy.context.preferences.filepaths.save_version = 0  # no .blend1 beside the outputs
+    _register_addon()
+    scene = bpy.context.scene
+    out = str(Path(args.output).resolve())
+
+    if args.command == "sample":
+        return _call(ops.create_sample, preset=args.preset, seed=args.seed, size=args.size,
+                     pixel_pitch_mm=args.pitch_mm, sample_dir=out)
+    if args.command == "simulate":
+        sample = {"maps_dir": str(Path(args.maps).resolve())} if args.maps else {
+            "preset": args.preset, "seed": args.seed, "size": args.size, "pixel_pitch_mm": args.pitch_mm,
+            "sample_dir": str(Path(out).parent / f"{Path(out).name}_sample")}
+        if not _call(ops.create_sample, **sample):
+            return False
+        ring = {"ring_mode": "height", "ring_height_m": args.ring_height} if args.ring_height else \
+            {"ring_mode": "incidence", "incidence_deg": args.incidence}
+        # The panel settings record the ring in capture.json's "simulated" block.
+        scene.woodscan.led_count = args.leds
+        scene.woodscan.radius_m = args.radius
+        for key, value in ring.items():
+            setattr(scene.woodscan, key, value)
+        if not _call(ops.build_rig, led_count=args.leds, radius_m=args.radius, camera_type=args.camera,
+                     camera_height_m=args.camera_height, led_intensity=args.intensity, **ring):
+            return False
+        if args.save:
+            bpy.ops.wm.save_as_mainfile(filepath=str(Path(args.save).resolve()))
+        return _call(ops.simulate_capture, capture_dir=out, simulation=args.renderer, samples=args.samples,
+                     noise_relative=args.noise, noise_bits=args.bits)
+    if args.command == "fit":
+        return _call(ops.fit, capture_dir=str(Path(args.capture).resolve()), maps_dir=out,
+                     fast=args.fast, refine_iterations=args.refine)
+    if args.command == "apply":
+        if not args.blend:
+            _preview_plane()
+        # Save first so the map images can be stored relative to the .blend.
+        Path(out).parent.mkdir(parents=True, exist_ok=True)
+        bpy.ops.wm.save_as_mainfile(filepath=out)
+        if not _call(ops.apply_material, maps_dir=str(Path(args.maps).resolve()), variant=args.variant,
+                     ior=args.ior, coat_roughness=args.coat_roughness, coat_weight=args.coat_weight,
+                     fiber_gain=args.fiber_gain, diffuse_gain=args.diffuse_gain,
+                     relative_paths=not args.absolute_paths, pack=args.pack,
+                     object_names=args.objects or _all_meshes()):
+            return False
+        bpy.ops.wm.save_as_mainfile(filepath=out)
+        print(f"woodscan: saved {out}", file=sys.stderr)
+        return True
+    if args.command == "export":
+        if args.preview or not args.blend:
+            return _call(ops.export_mitsuba, maps_dir=str(Path(args.maps).resolve()), export_dir=out,
+                         export_what="preview", export_spp=args.spp)
+        return _call(ops.export_mitsuba, maps_dir=str(Path(args.maps).resolve()), export_dir=out,
+                     export_what="selected", export_spp=args.spp, object_names=args.objects or _all_meshes())
+    raise AssertionError(args.command)
+
+
+def main(argv=None):
+    if argv is None:
+        argv = sys.argv[sys.argv.index("--") + 1:] if "--" in sys.argv else sys.argv[1:]
+    try:
+        args = build_parser().parse_args(argv)
+    except SystemExit as exc:
+        return int(exc.code or 0)
+    _prepare_bpy_module()
+    return 0 if run(args) else 1
+
+
+if __name__ == "__main__":
+    code = main()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    sys.exit(code)

@@ -1,0 +1,50 @@
+"""Where the core packages come from.
+
+The built extension (addon/build.py) carries ``fitter/`` and ``shaders/`` inside
+itself, so it runs on a stock Blender; they are imported as sub-packages of the
+add-on and never touch ``sys.path``. When the add-on is enabled from the
+repository (``addon/`` linked into an extension repository for development),
+the packages are the repository's own ``fitter/`` and ``shaders/`` beside it.
+
+Every other module of the add-on reaches the core through this one:
+``from .core import fitter, shaders``.
+"""
+from __future__ import annotations
+
+import importlib
+import sys
+from pathlib import Path
+
+_HERE = Path(__file__).parent
+BUNDLED = (_HERE / "fitter").is_dir()
+
+if BUNDLED:
+    fitter = importlib.import_module(f"{__package__}.fitter")
+    shaders = importlib.import_module(f"{__package__}.shaders")
+    CORE_ROOT = _HERE
+else:
+    CORE_ROOT = _HERE.resolve().parent
+    if not (CORE_ROOT / "fitter").is_dir():
+        raise ImportError(f"woodscan: fitter/ is neither bundled in {_HERE} nor in the repository {CORE_ROOT}")
+    if str(CORE_ROOT) not in sys.path:
+        sys.path.append(str(CORE_ROOT))
+    fitter = importlib.import_module("fitter")
+    shaders = importlib.import_module("shaders")
+
+# The core modules the add-on uses, imported once here.
+formats = importlib.import_module(f"{fitter.__name__}.formats")
+synth = importlib.import_module(f"{fitter.__name__}.synth")
+rig = importlib.import_module(f"{fitter.__name__}.rig")
+simulate = importlib.import_module(f"{fitter.__name__}.simulate")
+fit = importlib.import_module(f"{fitter.__name__}.fit")
+progress = importlib.import_module(f"{fitter.__name__}.progress")
+
+
+def materials():
+    """shaders.materials (imported on use: it needs bpy, which the core never imports)."""
+    return importlib.import_module(f"{shaders.__name__}.materials")
+
+
+def mitsuba():
+    """fitter.mitsuba (writing a scene needs no Mitsuba install; rendering does)."""
+    return importlib.import_module(f"{fitter.__name__}.mitsuba")

@@ -1,0 +1,68 @@
+"""Score fitted maps against the truth: parameter errors and re-render error under
+light directions the fit never saw (the thesis's Fig. 4.17 measure)."""
+from __future__ import annotations
+
+import numpy as np
+
+from . import model
+
+
+def fiber_angle_deg(fitted, truth):
+    """Angle between fiber axes, sign-invariant (u and -u are one axis): (...,)."""
+    dot = np.abs(np.sum(np.asarray(fitted, np.float64) * truth, axis=-1))
+    return np.degrees(np.arccos(np.clip(dot, 0.0, 1.0)))
+
+
+def relative_error(fitted, truth, floor=1e-6):
+    return np.abs(np.asarray(fitted, np.float64) - truth) / np.maximum(np.abs(truth), floor)
+
+
+def hemisphere_directions(count=200, max_incidence_deg=85.0, seed=12345):
+    """``count`` directions spread evenly (Fibonacci spiral, equal solid angle) over the
+    hemisphere up to ``max_incidence_deg``; a random rotation keeps them off any rig's ring."""
+    rng = np.random.default_rng(seed)
+    i = np.arange(count) + 0.5
+    cos_max = np.cos(np.radians(max_incidence_deg))
+    z = 1 - (1 - cos_max) * i / count
+    phi = np.pi * (1 + 5 ** 0.5) * i + rng.uniform(0, 2 * np.pi)
+    r = np.sqrt(1 - z * z)
+    return np.stack([r * np.cos(phi), r * np.sin(phi), z], -1)
+
+
+def rerender_error(fitted, truth, directions=None, chunk=4096):
+    """Per-pixel relative RMS difference of the BRDF (times cosine) of two maps over
+    held-out distant lights, camera overhead: (height, width)."""
+    directions = hemisphere_directions() if directions is None else directions
+    wo = np.array([0.0, 0.0, 1.0], np.float32)
+    wi = directions.astype(np.float32)[None]
+    flat = lambda m, name: getattr(m, name).reshape((-1,) + getattr(m, name).shape[2:])  # noqa: E731
+    names = ("diffuse", "fiber_color", "fiber_direction", "highlight_width")
+    out = np.empty(fitted.width * fitted.height)
+    for start in range(0, out.size, chunk):
+        part = slice(start, start + chunk)
+
+        def shade(maps):
+            p = {name: flat(maps, name)[part][:, None] for name in names}
+            return model.wood_brdf(wi, wo, ior=maps.ior, **p) * wi[..., 2:3]
+
+        a, b = shade(fitted), shade(truth)
+        out[part] = np.sqrt(np.sum((a - b) ** 2, axis=(1, 2)) / np.maximum(np.sum(b * b, axis=(1, 2)), 1e-30))
+    return out.reshape(fitted.height, fitted.width)
+
+
+def score(fitted, truth, region=None):
+    """Median/p95 errors (degrees, fractions) over ``region`` (default: pixels whose
+    truth has a fiber highlight). Colours are compared per channel."""
+    fiber = truth.fiber_color.mean(-1) > 0
+    region = fiber if region is None else (region & fiber)
+    angle = fiber_angle_deg(fitted.fiber_direction, truth.fiber_direction)[region]
+    rerender = rerender_error(fitted, truth)
+    return {
+        "pixels": int(region.sum()),
+        "fiber_deg_median": float(np.median(angle)), "fiber_deg_p95": float(np.percentile(angle, 95)),
+        "width_rel_median": float(np.median(relative_error(fitted.highlight_width, truth.highlight_width)[region])),
+        "diffuse_rel_median": float(np.median(relative_error(fitted.diffuse, truth.diffuse)[region])),
+        "fiber_color_rel_median": float(np.median(relative_error(fitted.fiber_color, truth.fiber_color)[region])),
+        "rerender_under_5pct": float(np.mean(rerender[region] < 0.05)),
+        "rerender_under_15pct": float(np.mean(rerender[region] < 0.15)),
+    }

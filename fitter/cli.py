@@ -125,9 +125,8 @@ def cmd_render(args):
     if output.suffix.lower() == ".exr":
         formats.write_image(staging, image, dtype="float")
     else:
-        from .preview import linear_to_srgb8
-        exposure = args.exposure if args.exposure else 0.8 / max(float(np.quantile(image, 0.995)), 1e-12)
-        formats.write_image(staging, linear_to_srgb8(image, exposure))
+        from .preview import auto_exposure, linear_to_srgb8
+        formats.write_image(staging, linear_to_srgb8(image, args.exposure or auto_exposure(image)))
     staging.replace(output)
     _say(args, f"wrote {output}")
 

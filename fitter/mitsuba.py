@@ -32,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import formats, model
+from . import formats, model, preview
 
 PLUGIN_NAME = "woodscan"
 LLVM_CANDIDATES = ("/usr/lib/x86_64-linux-gnu", "/usr/lib/llvm-19/lib")
@@ -677,22 +677,16 @@ def render_array(scene_dir, spp=None, variant=None, seed=0):
     return np.asarray(image, dtype=np.float32)[..., :3]
 
 
-def render_scene(scene_dir, png_path, spp=None, variant=None, exr_path=None):
-    """Render ``scene_dir/scene.xml`` to an sRGB PNG (and optionally the linear EXR)."""
+def render_scene(scene_dir, png_path, spp=None, variant=None, exr_path=None, exposure=None):
+    """Render ``scene_dir/scene.xml`` to an sRGB PNG (exposure: automatic unless given;
+    optionally also the linear EXR)."""
     image = render_array(scene_dir, spp, variant)
     png_path = Path(png_path)
     png_path.parent.mkdir(parents=True, exist_ok=True)
-    formats.write_image(png_path, to_srgb8(image))
+    formats.write_image(png_path, preview.linear_to_srgb8(image, exposure or preview.auto_exposure(image)))
     if exr_path is not None:
         formats.write_image(exr_path, image, dtype="float")
     return image
-
-
-def to_srgb8(linear, exposure=1.0):
-    """Linear RGB (..., 3) -> sRGB uint8 (..., 3)."""
-    x = np.clip(np.asarray(linear, dtype=np.float64) * exposure, 0.0, 1.0)
-    srgb = np.where(x <= 0.0031308, 12.92 * x, 1.055 * x ** (1 / 2.4) - 0.055)
-    return np.round(srgb * 255).astype(np.uint8)
 
 
 # --------------------------------------------------------------------------- command line

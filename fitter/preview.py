@@ -18,6 +18,11 @@ def linear_to_srgb8(rgb, exposure=1.0):
     return np.round(srgb * 255).astype(np.uint8)
 
 
+def auto_exposure(rgb, key=0.8, percentile=99.5):
+    """The exposure that maps the ``percentile`` of an image's values to ``key``."""
+    return key / max(float(np.percentile(rgb, percentile)), 1e-12)
+
+
 def hsv_to_rgb(h, s, v):
     """h, s, v in [0, 1], arrays of one shape -> (..., 3)."""
     i = np.floor(h * 6.0).astype(int) % 6

@@ -10,7 +10,6 @@ image read exactly as the fitter reads it), `fit --fast` (thesis method) and
 """
 import argparse
 import json
-import resource
 import subprocess
 import sys
 import time
@@ -19,8 +18,16 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
-DECODE = """
-import resource, sys, time, json, numpy as np
+# VmHWM: this process's own peak (ru_maxrss would carry the parent's peak across exec).
+PEAK = """
+def peak_rss_mb():
+    for line in open("/proc/self/status"):
+        if line.startswith("VmHWM:"):
+            return int(line.split()[1]) / 1024
+"""
+
+DECODE = PEAK + """
+import sys, time, json, numpy as np
 sys.path.insert(0, {root!r})
 from fitter import fit, formats
 capture = formats.load_capture({capture!r})
@@ -34,11 +41,11 @@ for r0 in range(0, capture.height, rows):
     for i, reader in enumerate(readers):
         stack[:, :, i, :] = reader.read_rows(r0, r1)
 seconds = time.perf_counter() - start
-print(json.dumps({{"seconds": seconds, "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}}))
+print(json.dumps({{"seconds": seconds, "peak_rss_mb": peak_rss_mb()}}))
 """
 
-FIT = """
-import resource, sys, time, json
+FIT = PEAK + """
+import sys, time, json
 sys.path.insert(0, {root!r})
 from fitter import fit
 options = fit.FitOptions(refine_iterations={iterations}, axis_candidates={candidates})
@@ -46,7 +53,7 @@ start = time.perf_counter()
 maps, report = fit.fit_capture({capture!r}, {output!r}, options)
 seconds = time.perf_counter() - start
 print(json.dumps({{"seconds": seconds, "read_s": report["timings"]["read_s"],
-                  "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}}))
+                  "peak_rss_mb": peak_rss_mb()}}))
 """
 
 

@@ -29,6 +29,7 @@ ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
 from fitter import formats, model, simulate, synth  # noqa: E402
+from fitter.preview import linear_to_srgb8  # noqa: E402
 from fitter import mitsuba as wm  # noqa: E402
 
 
@@ -55,8 +56,8 @@ def agreement(size, spp, workdir):
     noise_mean, noise_within, _ = compare(mitsuba_again, mitsuba_image)
     exposure = 0.8 / float(np.quantile(numpy_image, 0.99))
     gap = np.full((size, 4, 3), 255, np.uint8)
-    panel = np.concatenate([wm.to_srgb8(mitsuba_image, exposure), gap, wm.to_srgb8(numpy_image, exposure), gap,
-                            wm.to_srgb8(np.abs(mitsuba_image - numpy_image), 20 * exposure)], axis=1)
+    panel = np.concatenate([linear_to_srgb8(mitsuba_image, exposure), gap, linear_to_srgb8(numpy_image, exposure), gap,
+                            linear_to_srgb8(np.abs(mitsuba_image - numpy_image), 20 * exposure)], axis=1)
     panel = np.repeat(np.repeat(panel, max(1, 256 // size), axis=0), max(1, 256 // size), axis=1)
     out = ROOT / "docs" / "img" / "mitsuba_vs_numpy.png"
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -90,7 +90,7 @@ def cmd_simulate(args):
 def fit_options(args):
     return fit.FitOptions(refine_iterations=0 if args.fast else args.iterations,
                           axis_candidates=1 if args.fast else 2,
-                          chunk_pixels=args.chunk_pixels, workers=args.workers)
+                          chunk_pixels=args.chunk_pixels, threads=args.threads)
 
 
 def cmd_fit(args):
@@ -218,7 +218,7 @@ def build_parser():
     p.add_argument("--fast", action="store_true", help="the thesis method alone (no model refinement)")
     p.add_argument("--iterations", type=int, default=8, help="Levenberg-Marquardt iterations (default 8)")
     p.add_argument("--chunk-pixels", type=int, default=8192, help="pixels per row band (bounds memory)")
-    p.add_argument("--workers", type=int, default=0, help="threads fitting bands (default: up to 2)")
+    p.add_argument("--threads", type=int, default=0, help="threads fitting bands (default: up to 2)")
     p.set_defaults(func=cmd_fit)
 
     p = sub.add_parser("render", help="maps under one light -> EXR (radiance) or PNG (sRGB)")

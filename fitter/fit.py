@@ -36,7 +36,7 @@ class FitOptions:
     axis_penalty: float = 0.5         # weight of the high-intensity penalty on fold axes
     axis_candidates: int = 2          # 2: also try the axis 90 degrees away, keep the better fit
     chunk_pixels: int = 8192          # pixels per row band (memory bound; small bands stay in cache)
-    workers: int = 0                  # threads fitting bands (0: up to 2, one per core)
+    threads: int = 0                  # threads fitting bands (0: up to 2, one per core)
     subtract_coat: bool = True        # remove the (tiny) GGX coat before fitting
     coat_roughness: float = model.DEFAULT_COAT_ROUGHNESS
     coat_weight: float = model.DEFAULT_COAT_WEIGHT
@@ -638,7 +638,7 @@ def fit_capture(capture_dir, maps_dir=None, options=None, progress=null_progress
 
     readers = capture.open_images()
     mask_reader = capture.open_mask()
-    workers = max(1, options.workers or min(2, os.cpu_count() or 1))
+    workers = max(1, options.threads or min(2, os.cpu_count() or 1))
     pending = collections.deque()
     # The main thread decodes band k + 1 while worker threads fit earlier bands
     # (NumPy releases the GIL in its kernels); at most ``workers`` + 1 bands live.

@@ -37,6 +37,7 @@ class FitOptions:
     axis_candidates: int = 2          # 2: also try the axis 90 degrees away, keep the better fit
     chunk_pixels: int = 8192          # pixels per row band (memory bound; small bands stay in cache)
     threads: int = 0                  # threads fitting bands (0: up to 2, one per core)
+    fill_matte: bool = True           # give matte pixels the axis and width of their fibrous neighbours
     subtract_coat: bool = True        # remove the (tiny) GGX coat before fitting
     coat_roughness: float = model.DEFAULT_COAT_ROUGHNESS
     coat_weight: float = model.DEFAULT_COAT_WEIGHT
@@ -683,6 +684,8 @@ def fit_capture(capture_dir, maps_dir=None, options=None, progress=null_progress
         "fit_cases": {name: float(np.mean(fit_case == code)) for code, name in FIT_CASE_NAMES.items()},
         "fit_error_percentiles": {f"p{p}": float(np.percentile(fit_error, p)) for p in (50, 90, 95, 99)},
     }
+    if options.fill_matte:
+        fill_unobserved(out["fiber_direction"], highlight_width, fit_case != FIT_DIFFUSE)
     maps = formats.WoodMaps(out["diffuse"], out["fiber_color"], out["fiber_direction"], highlight_width,
                             capture.pixel_pitch_m, capture.ior,
                             extra={"fit_case": fit_case, "fit_error": fit_error},
@@ -692,6 +695,47 @@ def fit_capture(capture_dir, maps_dir=None, options=None, progress=null_progress
             (folder / "report.json").write_text(json.dumps(report, indent=1) + "\n")
         formats.write_maps(maps, maps_dir, previews=True, extra_files={"report": write_report})
     return maps, report
+
+
+def _box_sum(values, radius):
+    """Sum over a (2 radius + 1)^2 window, zero outside: (H, W, ...) -> same shape."""
+    def along(a, axis):
+        pad = [(0, 0)] * a.ndim
+        pad[axis] = (radius + 1, radius)
+        c = np.cumsum(np.pad(a, pad), axis=axis)
+        n = a.shape[axis]
+        return np.take(c, np.arange(2 * radius + 1, 2 * radius + 1 + n), axis=axis) - np.take(c, np.arange(n), axis=axis)
+    return along(along(values, 0), 1)
+
+
+def fill_unobserved(fiber_direction, highlight_width, observed, max_radius=256):
+    """Give pixels where the fiber is unobservable (matte wood: no highlight, so any
+    axis and width fit) the axis and width of their observed neighbours, in place.
+
+    fiber_direction: (H, W, 3); highlight_width: (H, W); observed: (H, W) bool.
+    Axes are averaged as u u^T (sign-free), widths in log space, over growing
+    windows until every pixel has observed neighbours. Rendering is unchanged
+    (their fiber colour is ~0); the maps stay smooth for artists who add a sheen.
+    """
+    missing = ~observed
+    if not missing.any() or not observed.any():
+        return
+    weight = observed.astype(np.float64)
+    u = fiber_direction.astype(np.float64)
+    tensor = (u[..., :, None] * u[..., None, :]).reshape(u.shape[:2] + (9,)) * weight[..., None]
+    log_width = np.log(highlight_width.astype(np.float64)) * weight
+    todo = missing.copy()
+    radius = 2
+    while todo.any() and radius <= max_radius:
+        count = _box_sum(weight, radius)
+        ready = todo & (count > 0)
+        if ready.any():
+            t = _box_sum(tensor, radius)[ready].reshape(-1, 3, 3)
+            axis = np.linalg.eigh(t)[1][..., -1]
+            fiber_direction[ready] = model.canonical_axis(axis).astype(fiber_direction.dtype)
+            highlight_width[ready] = np.exp(_box_sum(log_width, radius)[ready] / count[ready])
+            todo &= ~ready
+        radius *= 2
 
 
 def _subtract_coat(signal, geom, ior, options, width, stride=8):

@@ -119,6 +119,11 @@ def test_matte_patches_are_labelled_diffuse(tmp_path):
     assert np.mean(case[matte] == fit.FIT_DIFFUSE) > 0.9
     assert np.mean(case[~matte] == fit.FIT_TWO_LOBES) > 0.9   # oak fibers lie near the plane
     assert np.all(np.isfinite(maps.fiber_direction)) and np.median(maps.fiber_color[matte]) < 0.005
+    # Matte pixels take the axis and width of their fibrous neighbours (the truth is smooth there).
+    angle = evaluate.fiber_angle_deg(maps.fiber_direction, truth.fiber_direction)[matte]
+    assert np.median(angle) < 3.0
+    width = evaluate.relative_error(maps.highlight_width, truth.highlight_width)[matte]
+    assert np.median(width) < 0.15
 
 
 def test_mask_limits_the_fit(tmp_path):

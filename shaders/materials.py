@@ -289,13 +289,13 @@ def _new_socket(group, name, in_out, socket_type, default=None, min_value=None, 
 def build_node_group():
     """The node group "Woodscan Wood BSDF" (built once; later calls return it)."""
     group = bpy.data.node_groups.get(NODE_GROUP_NAME)
-    if group is not None and group.get("woodscan_version") == 2:
+    if group is not None and group.get("woodscan_version") == 3:
         return group
     if group is None:
         group = bpy.data.node_groups.new(NODE_GROUP_NAME, "ShaderNodeTree")
     group.nodes.clear()
     group.interface.clear()
-    group["woodscan_version"] = 2
+    group["woodscan_version"] = 3
     _new_socket(group, "Diffuse", "INPUT", "NodeSocketColor", (0.4, 0.25, 0.12, 1.0))
     _new_socket(group, "Fiber Color", "INPUT", "NodeSocketColor", (0.2, 0.14, 0.08, 1.0))
     _new_socket(group, "Fiber Direction", "INPUT", "NodeSocketVector", (1.0, 0.0, 0.0))
@@ -362,7 +362,6 @@ def build_node_group():
     k_hl = -psi_o.sin() - lin_a * u_zs
     p_e = (k_hl - lin_b * u_zs * wz0) / tl_e
     tilt = (p_e + wo_e).f("ARCTAN2", wz0 + wo_zs).clamp(-MAX_TILT, MAX_TILT)
-    tc, ts = tilt.cos(), tilt.sin()
     q_e = p_e.max(-s0).min(s0)
     q_b = (s0 * s0 - q_e * q_e).max(0.0).sqrt()
     q = (q_e, q_b, wz0)
@@ -373,39 +372,62 @@ def build_node_group():
     target_q = (t_q * t_o_s * (-(psi_hq * psi_hq) / (2.0 * beta_s * beta_s)).exp()
                 / (beta_s * math.sqrt(2 * math.pi) * cos_hd * cos_hd) * wz0)
     h_e, h_b, h_z = q_e + wo_e, q_b + wo_b, wz0 + wo_zs
+    phi_q = q_b.f("ARCTAN2", q_e)
+    d_phi = (beta_s * eta_s / (u_xy * s0).max(1e-3)).clamp(0.02, 0.6)
+
+    def fit_lobe(tilt):
+        """Widths at this tilt of N' and the Newton step of the tilt (fit_lobe() in the OSL)."""
+        tc, ts = tilt.cos(), tilt.sin()
+        hq_n = h_z * tc + h_e * ts
+        sx_q = (h_e * tc - h_z * ts) / hq_n
+        sy_q = h_b / hq_n
+        dphi = h_z / (h_e * h_e + h_z * h_z)
+        dpsi = (u_xy / eta_s) / psi_q.cos().max(1e-3)
+        ratio = dphi / dpsi.max(1e-4)
+        small = psi_hq.abs().lt(1e-3)
+        ratio_t = small.where(ratio, sx_q * (1.0 + sx_q * sx_q) / (small.where(1.0, psi_hq)))
+        alpha_x = (beta_s * (2.0 * ratio_t.max(0.25 * ratio) * ratio).sqrt()).clamp(1e-3, 1.0)
+        # alpha_y from the fall-off between Q and R, the mirror of wo about N'.
+        won = wo_zs * tc + wo_e * ts
+        r_e, r_b, r_zr = 2.0 * won * ts - wo_e, -wo_b, 2.0 * won * tc - wo_zs
+        r_z = r_zr.max(1e-3)
+        psi_r = _psi(r_e, r_b, r_z, u_xy, u_zs, eta_s)
+        cos_hr = (0.5 * (psi_o - psi_r)).cos()
+        f_q = t_q * wz0 / (cos_hd * cos_hd)
+        f_r = _fresnel_t(r_z, eta_s) * r_z / (cos_hr * cos_hr)
+        cq4 = (1.0 / (1.0 + sx_q * sx_q + sy_q * sy_q)).sq()
+        rho = f_q / f_r.max(1e-6) * cq4
+        alpha_y_fit = (sy_q.abs() / (-(rho.min(0.999).log())).sqrt()).max(alpha_x).min(1.0)
+        alpha_y = rho.lt(0.999).where(alpha_y_fit, 1.0)
+        # alpha_x: log-curvature along the ring equal to the model's (reachable highlights).
+        logs = []
+        for sign in (0.0, -1.0, 1.0):
+            phi = phi_q + sign * d_phi
+            w = (s0 * phi.cos(), s0 * phi.sin(), wz0)
+            logs.append(_ring_logs(w, wo_l, u_xy, u_zs, eta_s, psi_o, beta_s, tc, ts, alpha_y))
+        c_sx = logs[1][0] + logs[2][0] - 2.0 * logs[0][0]
+        c_left = (logs[1][2] + logs[2][2] - 2.0 * logs[0][2]) - (logs[1][1] + logs[2][1] - 2.0 * logs[0][1])
+        use = p_e.abs().lt(s0) * c_sx.lt(-1e-7) * c_left.lt(-1e-7)
+        alpha_x = use.where((c_sx / use.where(c_left, -1.0)).max(0.0).sqrt().clamp(1e-3, 1.0), alpha_x)
+        # Newton step on the tilt for the log-slope along the ring at Q (OSL comments).
+        s_lobe = (logs[2][0] - logs[1][0]) / (alpha_x * alpha_x) + (logs[2][1] - logs[1][1])
+        s_tgt = logs[2][2] - logs[1][2]
+        da_h = -q_b * h_z / (h_e * h_e + h_z * h_z) * 2.0 * d_phi
+        step = ((s_tgt - s_lobe) * alpha_x * alpha_x / (-2.0 * da_h.abs().max(1e-6))).clamp(-0.1, 0.1)  # da_h < 0
+        return alpha_x, alpha_y, step
+
+    # Pass 1: zero set through Q, widths; pass 2: N' re-tilted so that the log-slope at Q
+    # matches too, widths of pass 1 kept (reachable highlights with +-2 sigma on one side
+    # of e; elsewhere the tilt of pass 1).
+    alpha_x, alpha_y, step = fit_lobe(tilt)
+    separated = (2.0 * d_phi).lt(phi_q) * phi_q.lt(math.pi - 2.0 * d_phi) * p_e.abs().lt(s0)
+    tilt = (tilt + separated * step).clamp(-MAX_TILT, MAX_TILT)
+    tc, ts = tilt.cos(), tilt.sin()
+    won = wo_zs * tc + wo_e * ts
     hq_n = h_z * tc + h_e * ts
     sx_q = (h_e * tc - h_z * ts) / hq_n
     sy_q = h_b / hq_n
-    dphi = h_z / (h_e * h_e + h_z * h_z)
-    dpsi = (u_xy / eta_s) / psi_q.cos().max(1e-3)
-    ratio = dphi / dpsi.max(1e-4)
-    small = psi_hq.abs().lt(1e-3)
-    ratio_t = small.where(ratio, sx_q * (1.0 + sx_q * sx_q) / (small.where(1.0, psi_hq)))
-    alpha_x = (beta_s * (2.0 * ratio_t.max(0.25 * ratio) * ratio).sqrt()).clamp(1e-3, 1.0)
-    # alpha_y from the fall-off between Q and R, the mirror of wo about N'.
-    won = wo_zs * tc + wo_e * ts
-    r_e, r_b, r_zr = 2.0 * won * ts - wo_e, -wo_b, 2.0 * won * tc - wo_zs
-    r_z = r_zr.max(1e-3)
-    psi_r = _psi(r_e, r_b, r_z, u_xy, u_zs, eta_s)
-    cos_hr = (0.5 * (psi_o - psi_r)).cos()
-    f_q = t_q * wz0 / (cos_hd * cos_hd)
-    f_r = _fresnel_t(r_z, eta_s) * r_z / (cos_hr * cos_hr)
     cq4 = (1.0 / (1.0 + sx_q * sx_q + sy_q * sy_q)).sq()
-    rho = f_q / f_r.max(1e-6) * cq4
-    alpha_y_fit = (sy_q.abs() / (-(rho.min(0.999).log())).sqrt()).max(alpha_x).min(1.0)
-    alpha_y = rho.lt(0.999).where(alpha_y_fit, 1.0)
-    # alpha_x: log-curvature along the ring equal to the model's (reachable highlights).
-    phi_q = q_b.f("ARCTAN2", q_e)
-    d_phi = (beta_s * eta_s / (u_xy * s0).max(1e-3)).clamp(0.02, 0.6)
-    logs = []
-    for sign in (0.0, -1.0, 1.0):
-        phi = phi_q + sign * d_phi
-        w = (s0 * phi.cos(), s0 * phi.sin(), wz0)
-        logs.append(_ring_logs(w, wo_l, u_xy, u_zs, eta_s, psi_o, beta_s, tc, ts, alpha_y))
-    c_sx = logs[1][0] + logs[2][0] - 2.0 * logs[0][0]
-    c_left = (logs[1][2] + logs[2][2] - 2.0 * logs[0][2]) - (logs[1][1] + logs[2][1] - 2.0 * logs[0][1])
-    use = p_e.abs().lt(s0) * c_sx.lt(-1e-7) * c_left.lt(-1e-7)
-    alpha_x = use.where((c_sx / use.where(c_left, -1.0)).max(0.0).sqrt().clamp(1e-3, 1.0), alpha_x)
     # Cycles' Beckmann eval at Q, and the weight that makes the lobe exact there.
     cos_nv = won.max(1e-4)
     d_q = ((-(sx_q * sx_q / (alpha_x * alpha_x) + sy_q * sy_q / (alpha_y * alpha_y))).exp()

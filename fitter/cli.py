@@ -80,9 +80,13 @@ def cmd_simulate(args):
     the_rig = rig_from_args(args, maps.width, maps.height, maps.pixel_pitch_m)
     noise = simulate.Noise(relative=args.noise, read=args.read_noise, bits=args.bits,
                            led_error=args.led_error, seed=args.seed)
+    photography = simulate.Photography(brackets=args.brackets, ratio=args.bracket_ratio, bits=args.bracket_bits,
+                                       transfer=args.transfer, image_format=args.image_format,
+                                       white_albedo=tuple(args.white_reference) if args.white_reference else None,
+                                       vignetting=args.vignetting)
     start = time.perf_counter()
     simulate.simulate(maps, the_rig, noise, args.output, progress=Bar("simulate", args.quiet),
-                      dtype="float" if args.float else "half")
+                      dtype="float" if args.float else "half", photography=photography)
     _say(args, f"wrote {args.output}: {len(the_rig.lights())} lights, {maps.width} x {maps.height}, "
                f"{time.perf_counter() - start:.1f} s")
 
@@ -94,10 +98,23 @@ def fit_options(args):
 
 
 def cmd_fit(args):
-    _, report = fit.fit_capture(args.capture, args.output, fit_options(args), progress=Bar("fit", args.quiet))
+    if args.scheduler or args.workers:
+        from . import distributed
+        _, report = distributed.fit_capture_distributed(args.capture, args.output, fit_options(args),
+                                                        scheduler=args.scheduler, workers=args.workers,
+                                                        progress=Bar("fit", args.quiet))
+    else:
+        _, report = fit.fit_capture(args.capture, args.output, fit_options(args), progress=Bar("fit", args.quiet))
     cases = ", ".join(f"{k} {100 * v:.1f}%" for k, v in report["fit_cases"].items())
     _say(args, f"wrote {args.output}: {report['width']} x {report['height']} in {report['timings']['total_s']:.1f} s "
                f"({report['pixels_per_second']:.0f} px/s, read {report['timings']['read_s']:.1f} s); {cases}")
+
+
+def cmd_from_lp(args):
+    from . import lp
+    lp.capture_from_lp(args.lp, args.output, pixel_pitch_m=args.pitch, ior=args.ior, transfer=args.transfer,
+                       white_lp=args.white_lp, white_albedo=args.white_albedo)
+    _say(args, f"wrote {args.output}")
 
 
 def _light_from_args(args):
@@ -145,8 +162,16 @@ def describe(path):
             vec = [cap.lights[i].position_m if cap.lights[i].is_point else cap.lights[i].direction for i in indices]
             inc = np.degrees([math.atan2(math.hypot(v[0], v[1]), v[2]) for v in vec])
             lines.append(f"    ring     {len(indices)} lights at {inc.mean():.1f} deg incidence")
-        missing = [l.file for l in cap.lights if not (cap.folder / l.file).is_file()]
-        lines.append(f"  images     {len(cap.lights) - len(missing)} present" + (f", missing: {', '.join(missing[:5])}" if missing else ""))
+        files = [f for l in cap.lights for f, _ in l.sources]
+        if cap.white_reference is not None:
+            files += [f for sources in cap.white_reference["sources"] for f, _ in sources]
+            lines.append(f"  white ref  albedo {cap.white_reference['albedo'].tolist()} (values become brdf)")
+        if any(l.exposures for l in cap.lights):
+            lines.append(f"  brackets   up to {max(len(l.sources) for l in cap.lights)} exposures per light, transfer {cap.transfer}")
+        if cap.color is not None:
+            lines.append(f"  colour     {', '.join(cap.color)} region")
+        missing = [f for f in files if not (cap.folder / f).is_file()]
+        lines.append(f"  images     {len(files) - len(missing)} of {len(files)} present" + (f", missing: {', '.join(missing[:5])}" if missing else ""))
         return "\n".join(lines)
     maps = formats.load_maps(path)
     u = maps.fiber_direction
@@ -188,6 +213,17 @@ def cmd_demo(args):
     _say(args, f"demo: maps in {maps_dir}, previews in {maps_dir / 'preview'}, report {maps_dir / 'report.json'}")
 
 
+def cmd_report(args):
+    """HTML report: of the benchmarks (no MAPS_DIR) or of one fit (MAPS_DIR)."""
+    from . import report
+    log = (lambda text: None) if args.quiet else (lambda text: print(text, file=sys.stderr))
+    if args.maps:
+        page = report.maps_report(args.maps, args.output or Path(args.maps) / "report", args.capture, log=log)
+    else:
+        page = report.benchmark_report(args.output or "out/report", results_dir=args.results, log=log)
+    _say(args, f"wrote {page}")
+
+
 def _say(args, text):
     if not getattr(args, "quiet", False):
         print(text, file=sys.stderr)
@@ -210,6 +246,15 @@ def build_parser():
     p.add_argument("--led-error", type=float, default=0.0, help="unknown relative error of each LED's intensity")
     p.add_argument("--float", action="store_true", help="write float EXRs (default half)")
     add_rig_arguments(p)
+    group = p.add_argument_group("photography (docs/capture.md)")
+    group.add_argument("--brackets", type=int, default=0, help="LDR exposures per light (0: one EXR per light)")
+    group.add_argument("--bracket-ratio", type=float, default=4.0, help="exposure ratio between brackets (default 4)")
+    group.add_argument("--bracket-bits", type=int, choices=(8, 16), default=8, help="LDR bit depth (default 8)")
+    group.add_argument("--transfer", choices=("srgb", "linear"), default="srgb", help="LDR transfer curve")
+    group.add_argument("--image-format", choices=("png", "tif"), default="png", help="LDR file format")
+    group.add_argument("--white-reference", type=float, nargs=3, metavar=("R", "G", "B"), default=None,
+                       help="also photograph a white target of this albedo under every light")
+    group.add_argument("--vignetting", type=float, default=0.0, help="unknown camera falloff 1 - v r^2")
     p.set_defaults(func=cmd_simulate)
 
     p = sub.add_parser("fit", help="capture folder -> maps folder (SPEC section 5)")
@@ -219,7 +264,19 @@ def build_parser():
     p.add_argument("--iterations", type=int, default=8, help="Levenberg-Marquardt iterations (default 8)")
     p.add_argument("--chunk-pixels", type=int, default=8192, help="pixels per row band (bounds memory)")
     p.add_argument("--threads", type=int, default=0, help="threads fitting bands (default: up to 2)")
+    p.add_argument("--scheduler", default=None, help="Dask scheduler address: fit tiles on that cluster")
+    p.add_argument("--workers", type=int, default=0, help="fit tiles on a local Dask cluster of N workers")
     p.set_defaults(func=cmd_fit)
+
+    p = sub.add_parser("from-lp", help="RTI light file (.lp) and its images -> capture folder")
+    p.add_argument("lp", help=".lp file: image count, then 'image x y z' per line")
+    p.add_argument("-o", "--output", required=True, help="capture folder to write")
+    p.add_argument("--pitch", type=float, default=1e-5, help="pixel pitch, metres (default 1e-5)")
+    p.add_argument("--ior", type=float, default=1.55)
+    p.add_argument("--transfer", choices=("srgb", "linear"), default="srgb", help="of 8/16-bit images")
+    p.add_argument("--white-lp", default=None, help=".lp file of a white target under the same lights")
+    p.add_argument("--white-albedo", type=float, nargs=3, default=None, metavar=("R", "G", "B"))
+    p.set_defaults(func=cmd_from_lp)
 
     p = sub.add_parser("render", help="maps under one light -> EXR (radiance) or PNG (sRGB)")
     p.add_argument("maps")
@@ -245,6 +302,13 @@ def build_parser():
     p.add_argument("--size", type=_size, default=(256, 256))
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(func=cmd_demo)
+
+    p = sub.add_parser("report", help="HTML report of the benchmarks, or of one fit (MAPS_DIR)")
+    p.add_argument("maps", nargs="?", help="a maps folder (default: the benchmark report)")
+    p.add_argument("--capture", help="the fit's capture, for the worst pixels (default: report.json's)")
+    p.add_argument("--results", default="out/bench", help="benchmark JSON results (tests/bench/comparison.py)")
+    p.add_argument("-o", "--output", help="folder for index.html and PNGs (default out/report, or MAPS_DIR/report)")
+    p.set_defaults(func=cmd_report)
 
     try:
         from . import mitsuba as mitsuba_export

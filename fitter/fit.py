@@ -601,59 +601,81 @@ def fit_capture(capture_dir, maps_dir=None, options=None, progress=null_progress
     once per row band and may raise progress.Cancelled.
     """
     options = options or FitOptions()
-    timings = {"read_s": 0.0, "fit_s": 0.0}
     start = time.perf_counter()
     capture = capture_dir if isinstance(capture_dir, formats.Capture) else formats.load_capture(capture_dir)
-    width, height, n = capture.width, capture.height, len(capture.lights)
     rings = _prepare_rings(capture)
-    rows_per_band = max(1, min(height, options.chunk_pixels // width))
+    out, stats = fit_rows(capture, 0, capture.height, options, progress, rings)
+    stats["timings"]["total_s"] = time.perf_counter() - start
+    return finish_fit(capture, out, stats, options, len(rings), maps_dir)
+
+
+def band_rows(capture, options):
+    """Rows per band: the band partition (from row 0) that every fit of this capture uses."""
+    return max(1, min(capture.height, options.chunk_pixels // capture.width))
+
+
+def fit_rows(capture, row_begin, row_end, options=None, progress=null_progress, rings=None):
+    """Fit rows [row_begin, row_end) of a capture (bands of :func:`band_rows` from ``row_begin``).
+
+    Returns (maps: name -> (rows, width[, 3]) float32, stats: per-pixel step
+    sums and counts, timings, saturated samples). The tile-parallel fit
+    (fitter.distributed) calls it per tile; :func:`fit_capture` once.
+    """
+    options = options or FitOptions()
+    capture = capture if isinstance(capture, formats.Capture) else formats.load_capture(capture)
+    rings = rings or _prepare_rings(capture)
+    timings = {"read_s": 0.0, "fit_s": 0.0}
+    width, n = capture.width, len(capture.lights)
+    rows_per_band = band_rows(capture, options)
+    height = row_end - row_begin
     out = {name: np.zeros((height, width, 3), np.float32) for name in ("diffuse", "fiber_color", "fiber_direction")}
-    highlight_width = np.zeros((height, width), np.float32)
-    fit_case = np.zeros((height, width), np.float32)
-    fit_error = np.zeros((height, width), np.float32)
+    out.update({name: np.zeros((height, width), np.float32) for name in ("highlight_width", "fit_case", "fit_error")})
     irls_steps, refine_steps = [], []
 
-    def fit_one(stack, mask, row_begin, row_end):
+    def fit_one(stack, mask, band_begin, band_end):
         t0 = time.perf_counter()
         signal = stack.reshape(-1, n, 3)
-        geom, scale = band_geometry(capture, row_begin, row_end)
-        if capture.values == "radiance":
+        geom, scale = band_geometry(capture, band_begin, band_end)
+        if bands.values == "radiance":
             signal = signal / np.maximum(scale, 1e-30)
         if options.subtract_coat:
             signal = _subtract_coat(signal, geom, capture.ior, options, width)
         return _fit_masked(signal, geom, capture.ior, rings, options, mask), time.perf_counter() - t0
 
-    def store(row_begin, row_end, band, seconds):
-        rows = slice(row_begin, row_end)
-        shape = (row_end - row_begin, width)
+    def store(band_begin, band_end, band, seconds):
+        rows = slice(band_begin - row_begin, band_end - row_begin)
+        shape = (band_end - band_begin, width)
         out["diffuse"][rows] = band.diffuse.reshape(shape + (3,))
         out["fiber_color"][rows] = band.fiber_color.reshape(shape + (3,))
         out["fiber_direction"][rows] = model.canonical_axis(model.fiber_axis(band.azimuth, band.elevation)).reshape(shape + (3,))
-        highlight_width[rows] = np.exp(band.log_beta).reshape(shape)
-        fit_case[rows] = band.fit_case.reshape(shape)
-        fit_error[rows] = band.fit_error.reshape(shape)
+        out["highlight_width"][rows] = np.exp(band.log_beta).reshape(shape)
+        out["fit_case"][rows] = band.fit_case.reshape(shape)
+        out["fit_error"][rows] = band.fit_error.reshape(shape)
         irls_steps.append(band.irls_steps)
         refine_steps.append(band.refine_steps)
         timings["fit_s"] += seconds
-        progress(row_end, height, "fit")
+        progress(band_end - row_begin, height, "fit")
 
-    readers = capture.open_images()
-    mask_reader = capture.open_mask()
+    # HDR merge, colour and flat field happen inside (fitter.calibrate); a plain EXR capture is read as is.
+    bands = capture.open_bands()
+    try:
+        mask_reader = capture.open_mask()
+    except BaseException:
+        bands.close()
+        raise
     workers = max(1, options.threads or min(2, os.cpu_count() or 1))
     pending = collections.deque()
     # The main thread decodes band k + 1 while worker threads fit earlier bands
     # (NumPy releases the GIL in its kernels); at most ``workers`` + 1 bands live.
     with concurrent.futures.ThreadPoolExecutor(workers) as pool:
         try:
-            for row_begin in range(0, height, rows_per_band):
-                row_end = min(height, row_begin + rows_per_band)
+            for band_begin in range(row_begin, row_end, rows_per_band):
+                band_end = min(row_end, band_begin + rows_per_band)
                 t0 = time.perf_counter()
-                stack = np.empty((row_end - row_begin, width, n, 3), np.float32)
-                for index, reader in enumerate(readers):
-                    stack[:, :, index, :] = reader.read_rows(row_begin, row_end)
-                mask = mask_reader.read_rows(row_begin, row_end)[..., 0].reshape(-1) != 0 if mask_reader else None
+                stack = bands.read(band_begin, band_end)
+                mask = mask_reader.read_rows(band_begin, band_end)[..., 0].reshape(-1) != 0 if mask_reader else None
                 timings["read_s"] += time.perf_counter() - t0
-                pending.append((row_begin, row_end, pool.submit(fit_one, stack, mask, row_begin, row_end)))
+                pending.append((band_begin, band_end, pool.submit(fit_one, stack, mask, band_begin, band_end)))
                 while len(pending) > workers:
                     row_b, row_e, future = pending.popleft()
                     store(row_b, row_e, *future.result())
@@ -665,28 +687,42 @@ def fit_capture(capture_dir, maps_dir=None, options=None, progress=null_progress
                 future.cancel()
             raise
         finally:
-            for reader in readers:
-                reader.close()
+            bands.close()
             if mask_reader:
                 mask_reader.close()
-    timings["total_s"] = time.perf_counter() - start
     irls_steps = np.concatenate(irls_steps)
     refine_steps = np.concatenate(refine_steps)
+    stats = {"timings": timings, "pixels": int(irls_steps.size),
+             "irls_steps_sum": float(irls_steps.sum()), "refine_steps_sum": float(refine_steps.sum()),
+             "saturated_samples": bands.saturated_pixels}
+    return out, stats
+
+
+def finish_fit(capture, out, stats, options, ring_count, maps_dir=None):
+    """Maps and report of a whole fitted capture (``out``: full-size arrays of :func:`fit_rows`)."""
+    width, height = capture.width, capture.height
+    timings = stats["timings"]
+    fit_case, fit_error = out["fit_case"], out["fit_error"]
     report = {
-        "capture": str(capture.folder), "width": width, "height": height, "lights": n,
-        "rings": len(rings), "values": capture.values, "camera": capture.camera["type"],
+        "capture": str(capture.folder), "width": width, "height": height, "lights": len(capture.lights),
+        "rings": ring_count, "values": capture.values, "camera": capture.camera["type"],
+        "calibration": {"brackets": any(light.exposures for light in capture.lights),
+                        "white_reference": capture.white_reference is not None,
+                        "color": sorted(capture.color) if capture.color else None,
+                        "saturated_samples": stats["saturated_samples"]},
         "method": "thesis" if options.refine_iterations == 0 else "thesis+lm",
         "timings": {k: round(v, 4) for k, v in timings.items()},
         "pixels_per_second": round(width * height / max(timings["total_s"], 1e-9), 1),
-        "irls_steps_mean": float(irls_steps.mean()),
+        "irls_steps_mean": stats["irls_steps_sum"] / max(stats["pixels"], 1),
         "refine_iterations": options.refine_iterations,
-        "refine_accepted_steps_mean": float(refine_steps.mean()),
+        "refine_accepted_steps_mean": stats["refine_steps_sum"] / max(stats["pixels"], 1),
         "fit_cases": {name: float(np.mean(fit_case == code)) for code, name in FIT_CASE_NAMES.items()},
         "fit_error_percentiles": {f"p{p}": float(np.percentile(fit_error, p)) for p in (50, 90, 95, 99)},
     }
+    report.update(stats.get("report_extra", {}))
     if options.fill_matte:
-        fill_unobserved(out["fiber_direction"], highlight_width, fit_case != FIT_DIFFUSE)
-    maps = formats.WoodMaps(out["diffuse"], out["fiber_color"], out["fiber_direction"], highlight_width,
+        fill_unobserved(out["fiber_direction"], out["highlight_width"], fit_case != FIT_DIFFUSE)
+    maps = formats.WoodMaps(out["diffuse"], out["fiber_color"], out["fiber_direction"], out["highlight_width"],
                             capture.pixel_pitch_m, capture.ior,
                             extra={"fit_case": fit_case, "fit_error": fit_error},
                             info={"fit_report": "report.json"})

@@ -28,6 +28,10 @@ class FormatError(ValueError):
     """A capture, maps folder or image that cannot be used; the text names the file."""
 
 
+class MissingFileError(FormatError):
+    """A file (or folder) that a capture or maps folder needs is not there."""
+
+
 def _oiio():
     import OpenImageIO  # noqa: N813 - the module's own name
     return OpenImageIO
@@ -53,7 +57,7 @@ class ImageReader:
         oiio = _oiio()
         self.path = Path(path)
         if not self.path.is_file():
-            raise FormatError(f"{self.path}: file not found")
+            raise MissingFileError(f"{self.path}: file not found")
         self._input = oiio.ImageInput.open(str(self.path))
         if self._input is None:
             raise FormatError(f"{self.path}: cannot read image ({oiio.geterror().strip() or 'unknown format'})")
@@ -64,6 +68,9 @@ class ImageReader:
             raise FormatError(f"{self.path}: image is {self.width} x {self.height}, expected {size[0]} x {size[1]}")
         self._indices = _channel_indices(spec, self.path, channels)
         self._lo, self._hi = min(self._indices), max(self._indices) + 1
+        # 0 for float pixels (EXR half/float: linear values), else the integer bit depth.
+        self.bits = 0 if spec.format.basetype in (oiio.HALF, oiio.FLOAT, oiio.DOUBLE) else \
+            spec.get_int_attribute("oiio:BitsPerSample", spec.format.size() * 8)
 
     def read_rows(self, row_begin, row_end):
         """Rows [row_begin, row_end) as float32 (rows, width, channels); NaN/Inf is an error."""
@@ -75,6 +82,15 @@ class ImageReader:
         if not np.isfinite(data).all():
             raise FormatError(f"{self.path}: contains NaN or Inf values (rows {row_begin}-{row_end})")
         return data
+
+    def read_codes(self, row_begin, row_end):
+        """Rows of an integer image as its own code values (uint8 or uint16 (rows, width, channels))."""
+        kind = "uint8" if self.bits <= 8 else "uint16"
+        data = self._input.read_scanlines(0, 0, row_begin, row_end, 0, self._lo, self._hi, kind)
+        if data is None or (hasattr(data, "size") and data.size == 0):
+            raise FormatError(f"{self.path}: cannot read rows {row_begin}-{row_end} ({_oiio().geterror().strip() or self._input.geterror()})")
+        data = np.asarray(data).reshape(row_end - row_begin, self.width, -1)
+        return data[..., [i - self._lo for i in self._indices]]
 
     def close(self):
         if self._input is not None:
@@ -95,7 +111,8 @@ def read_image(path, channels=(("R", "G", "B"),), size=None):
 
 
 def write_image(path, pixels, channel_names=None, dtype="half"):
-    """Write (height, width[, channels]) pixels as EXR (``dtype`` half or float) or PNG/JPEG (uint8)."""
+    """Write (height, width[, channels]) pixels as EXR (``dtype`` half or float) or PNG/TIFF/JPEG
+    (uint8, or uint16 with ``dtype="uint16"`` or uint16 pixels, PNG and TIFF only)."""
     oiio = _oiio()
     pixels = np.asarray(pixels)
     if pixels.ndim == 2:
@@ -105,13 +122,16 @@ def write_image(path, pixels, channel_names=None, dtype="half"):
     is_exr = path.suffix.lower() == ".exr"
     if channel_names is None:
         channel_names = {1: ("Y",), 3: ("R", "G", "B"), 4: ("R", "G", "B", "A")}[nchannels]
-    spec = oiio.ImageSpec(width, height, nchannels, dtype if is_exr else "uint8")
+    integer = "uint16" if (dtype == "uint16" or pixels.dtype == np.uint16) and not is_exr else "uint8"
+    spec = oiio.ImageSpec(width, height, nchannels, dtype if is_exr else integer)
     spec.channelnames = tuple(channel_names)
     if is_exr:
         spec.attribute("compression", "zip")
         data = np.ascontiguousarray(pixels, dtype=np.float32)
     else:
-        data = np.ascontiguousarray(pixels, dtype=np.uint8)
+        if path.suffix.lower() in (".tif", ".tiff"):
+            spec.attribute("tiff:RowsPerStrip", 16)   # small strips: band reads stay small
+        data = np.ascontiguousarray(pixels, dtype=np.uint16 if integer == "uint16" else np.uint8)
     out = oiio.ImageOutput.create(str(path))
     if out is None or not out.open(str(path), spec):
         raise FormatError(f"{path}: cannot write image ({oiio.geterror().strip()})")
@@ -150,11 +170,11 @@ def atomic_folder(target):
 def _load_json(path, kind):
     path = Path(path)
     if path.suffix != ".json" and not path.exists():
-        raise FormatError(f"{path}: {kind} folder not found")
+        raise MissingFileError(f"{path}: {kind} folder not found")
     if path.is_dir():
         path = path / f"{kind}.json"
     if not path.is_file():
-        raise FormatError(f"{path}: file not found")
+        raise MissingFileError(f"{path}: file not found")
     try:
         doc = json.loads(path.read_text())
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
@@ -194,19 +214,30 @@ def _vector(value, path, where, length=3):
 
 @dataclasses.dataclass
 class Light:
-    """One frame of a capture: a distant light or a point light (LED)."""
-    file: str
+    """One frame of a capture: a distant light or a point light (LED).
+
+    ``exposures`` (docs/formats.md): bracketed photographs [(file, exposure_s)],
+    increasing, instead of one ``file``.
+    """
+    file: str | None
     direction: np.ndarray | None = None   # distant: unit vector toward the light
     irradiance: np.ndarray | None = None  # distant, radiance values: RGB
     position_m: np.ndarray | None = None  # point light position, metres
     intensity: np.ndarray | None = None   # point light RGB intensity
+    exposures: list | None = None         # [(file, exposure_s)] in increasing order
 
     @property
     def is_point(self):
         return self.position_m is not None
 
+    @property
+    def sources(self):
+        """[(file, exposure_s)] of this light's photographs (one file: exposure 1)."""
+        return list(self.exposures) if self.exposures else [(self.file, 1.0)]
+
     def to_json(self):
-        doc = {"file": self.file}
+        doc = {"file": self.file} if not self.exposures else \
+            {"exposures": [{"file": f, "exposure_s": float(t)} for f, t in self.exposures]}
         if self.is_point:
             doc["position_m"] = [float(v) for v in self.position_m]
             doc["intensity"] = [float(v) for v in self.intensity]
@@ -230,10 +261,24 @@ class Capture:
     lights: list
     mask: str | None = None
     extra: dict = dataclasses.field(default_factory=dict)
+    transfer: str = "srgb"                 # of integer (LDR) images: "srgb" or "linear"
+    white_reference: dict | None = None    # {"albedo": (3,), "sources": [[(file, exposure_s)]] per light}
+    color: dict | None = None              # {"chart": [(rect, rgb)]} or {"grey": (rect, rgb or None)}
 
     @property
     def json_path(self):
         return self.folder / "capture.json"
+
+    @property
+    def fit_values(self):
+        """What :meth:`open_bands` returns: "brdf" when a white reference calibrates it, else ``values``."""
+        return "brdf" if self.white_reference is not None else self.values
+
+    def open_bands(self):
+        """A :class:`fitter.calibrate.BandSource`: every light's rows, HDR-merged, colour-corrected and
+        flat-fielded, as ``read(row_begin, row_end) -> (rows, width, n, 3)`` in :attr:`fit_values`."""
+        from .calibrate import BandSource
+        return BandSource(self)
 
     def pixel_positions(self, row_begin=0, row_end=None):
         """Sample-frame positions (rows, width, 3) of pixel centres, SPEC section 1."""
@@ -244,7 +289,7 @@ class Capture:
         readers = []
         try:
             for light in self.lights:
-                readers.append(ImageReader(self.folder / light.file, size=(self.width, self.height)))
+                readers.append(ImageReader(self.folder / light.sources[0][0], size=(self.width, self.height)))
         except BaseException:
             for reader in readers:
                 reader.close()
@@ -268,6 +313,16 @@ class Capture:
         }
         if self.mask is not None:
             doc["mask"] = self.mask
+        if self.transfer != "srgb" or any(light.exposures for light in self.lights):
+            doc["transfer"] = self.transfer
+        if self.white_reference is not None:
+            doc["white_reference"] = {
+                "albedo": [float(v) for v in self.white_reference["albedo"]],
+                "files": [s[0][0] if len(s) == 1 and s[0][1] == 1.0 else
+                          {"exposures": [{"file": f, "exposure_s": float(t)} for f, t in s]}
+                          for s in self.white_reference["sources"]]}
+        if self.color is not None:
+            doc["color"] = _color_to_json(self.color)
         doc.update(self.extra)
         return doc
 
@@ -306,30 +361,34 @@ def load_capture(folder):
     raw_lights = _require(doc, path, "lights")
     if not isinstance(raw_lights, list) or len(raw_lights) < 6:
         raise FormatError(f"{path}: 'lights' must list at least 6 lights, got {len(raw_lights) if isinstance(raw_lights, list) else raw_lights!r}")
+    white = _white_reference(doc, path, len(raw_lights))
     lights = []
     for index, raw in enumerate(raw_lights):
         where = f"light {index}"
-        if not isinstance(raw, dict) or not isinstance(raw.get("file"), str):
-            raise FormatError(f"{path}: {where} needs a 'file'")
+        if not isinstance(raw, dict) or not (isinstance(raw.get("file"), str) or "exposures" in raw):
+            raise FormatError(f"{path}: {where} needs a 'file' or 'exposures'")
+        exposures = _exposures(raw["exposures"], path, where) if "exposures" in raw else None
+        file = raw.get("file") if isinstance(raw.get("file"), str) else None
         if "position_m" in raw:
             position = _vector(raw["position_m"], path, f"{where} 'position_m'")
             if position[2] <= 0:
                 raise FormatError(f"{path}: {where} is not above the sample (position_m z <= 0)")
-            if "intensity" not in raw:
+            if "intensity" not in raw and white is None:
                 raise FormatError(f"{path}: {where} has 'position_m' but no 'intensity'")
-            lights.append(Light(raw["file"], position_m=position,
-                                intensity=_vector(raw["intensity"], path, f"{where} 'intensity'")))
+            # With a white reference the LED's intensity is measured, not needed.
+            intensity = _vector(raw["intensity"], path, f"{where} 'intensity'") if "intensity" in raw else np.ones(3)
+            lights.append(Light(file, position_m=position, intensity=intensity, exposures=exposures))
         elif "direction" in raw:
             direction = _vector(raw["direction"], path, f"{where} 'direction'")
             norm = np.linalg.norm(direction)
             if norm == 0 or direction[2] <= 0:
                 raise FormatError(f"{path}: {where} 'direction' must point above the sample")
             irradiance = None
-            if values == "radiance":
+            if values == "radiance" and white is None:
                 if "irradiance" not in raw:
                     raise FormatError(f"{path}: {where} is distant in a radiance capture but has no 'irradiance'")
                 irradiance = _vector(raw["irradiance"], path, f"{where} 'irradiance'")
-            lights.append(Light(raw["file"], direction=direction / norm, irradiance=irradiance))
+            lights.append(Light(file, direction=direction / norm, irradiance=irradiance, exposures=exposures))
         else:
             raise FormatError(f"{path}: {where} needs 'direction' or 'position_m'")
     if "light_count" in doc and doc["light_count"] != len(lights):
@@ -337,9 +396,96 @@ def load_capture(folder):
     mask = doc.get("mask")
     if mask is not None and not isinstance(mask, str):
         raise FormatError(f"{path}: 'mask' must be a file name, got {mask!r}")
-    known = {"format", "version", "width", "height", "pixel_pitch_m", "ior", "values", "camera", "lights", "mask", "light_count"}
+    transfer = doc.get("transfer", "srgb")
+    if transfer not in ("srgb", "linear"):
+        raise FormatError(f"{path}: 'transfer' must be \"srgb\" or \"linear\", got {transfer!r}")
+    color = _color(doc["color"], path, width, height) if "color" in doc else None
+    known = {"format", "version", "width", "height", "pixel_pitch_m", "ior", "values", "camera", "lights", "mask",
+             "light_count", "transfer", "white_reference", "color"}
     extra = {k: v for k, v in doc.items() if k not in known}
-    return Capture(folder, width, height, pitch, ior, values, camera, lights, mask, extra)
+    return Capture(folder, width, height, pitch, ior, values, camera, lights, mask, extra,
+                   transfer=transfer, white_reference=white, color=color)
+
+
+def _exposures(raw, path, where):
+    """[(file, exposure_s)] from a capture's ``"exposures"`` list (docs/formats.md), checked."""
+    if not isinstance(raw, list) or not raw:
+        raise FormatError(f"{path}: {where} 'exposures' must be a non-empty list of {{\"file\", \"exposure_s\"}}")
+    out = []
+    for item in raw:
+        if not (isinstance(item, dict) and isinstance(item.get("file"), str)):
+            raise FormatError(f"{path}: {where} 'exposures' entries need a 'file', got {item!r}")
+        seconds = item.get("exposure_s")
+        if not (isinstance(seconds, (int, float)) and seconds > 0 and np.isfinite(seconds)):
+            raise FormatError(f"{path}: {where} exposure {item['file']!r} needs a positive 'exposure_s', got {seconds!r}")
+        out.append((item["file"], float(seconds)))
+    times = [t for _, t in out]
+    if any(b <= a for a, b in zip(times[:-1], times[1:])):
+        raise FormatError(f"{path}: {where} 'exposures' must be in increasing exposure_s order, got {times}")
+    return out
+
+
+def _white_reference(doc, path, light_count):
+    if "white_reference" not in doc:
+        return None
+    raw = doc["white_reference"]
+    if not isinstance(raw, dict):
+        raise FormatError(f"{path}: 'white_reference' must be {{\"albedo\": [r, g, b], \"files\": [...]}}")
+    albedo = _vector(raw.get("albedo"), path, "white_reference 'albedo'")
+    if not ((albedo > 0) & (albedo <= 1)).all():
+        raise FormatError(f"{path}: white_reference 'albedo' must be in (0, 1], got {albedo.tolist()}")
+    files = raw.get("files")
+    if not isinstance(files, list) or len(files) != light_count:
+        raise FormatError(f"{path}: white_reference 'files' must list one image per light ({light_count}), "
+                          f"got {len(files) if isinstance(files, list) else files!r}")
+    sources = []
+    for index, item in enumerate(files):
+        if isinstance(item, str):
+            sources.append([(item, 1.0)])
+        elif isinstance(item, dict) and "exposures" in item:
+            sources.append(_exposures(item["exposures"], path, f"white_reference file {index}"))
+        else:
+            raise FormatError(f"{path}: white_reference file {index} must be a file name or {{\"exposures\": [...]}}")
+    return {"albedo": albedo, "sources": sources}
+
+
+def _rect(value, path, where, width, height):
+    """[x0, y0, x1, y1] pixel rectangle (x1, y1 exclusive) inside the image."""
+    if not (isinstance(value, list) and len(value) == 4 and all(isinstance(v, int) for v in value)):
+        raise FormatError(f"{path}: {where} 'rect' must be [x0, y0, x1, y1] integer pixels, got {value!r}")
+    x0, y0, x1, y1 = value
+    if not (0 <= x0 < x1 <= width and 0 <= y0 < y1 <= height):
+        raise FormatError(f"{path}: {where} rect {value} is outside the {width} x {height} image")
+    return tuple(value)
+
+
+def _color(raw, path, width, height):
+    """{"chart": [(rect, rgb)]} (a 3x3 matrix) or {"grey": (rect, rgb or None)} (white balance)."""
+    if isinstance(raw, dict) and "chart" in raw:
+        patches = raw["chart"]
+        if not isinstance(patches, list) or len(patches) < 3:
+            raise FormatError(f"{path}: color 'chart' needs at least 3 patches for a 3x3 matrix")
+        out = []
+        for index, patch in enumerate(patches):
+            if not isinstance(patch, dict):
+                raise FormatError(f"{path}: color chart patch {index} must be {{\"rect\": [...], \"rgb\": [...]}}")
+            out.append((_rect(patch.get("rect"), path, f"color chart patch {index}", width, height),
+                        _vector(patch.get("rgb"), path, f"color chart patch {index} 'rgb'")))
+        return {"chart": out}
+    if isinstance(raw, dict) and "grey" in raw:
+        grey = raw["grey"]
+        if not isinstance(grey, dict):
+            raise FormatError(f"{path}: color 'grey' must be {{\"rect\": [...]}}")
+        rgb = _vector(grey["rgb"], path, "color grey 'rgb'") if "rgb" in grey else None
+        return {"grey": (_rect(grey.get("rect"), path, "color grey region", width, height), rgb)}
+    raise FormatError(f"{path}: 'color' must be {{\"chart\": [...]}} or {{\"grey\": {{\"rect\": [...]}}}}")
+
+
+def _color_to_json(color):
+    if "chart" in color:
+        return {"chart": [{"rect": list(rect), "rgb": [float(v) for v in rgb]} for rect, rgb in color["chart"]]}
+    rect, rgb = color["grey"]
+    return {"grey": {"rect": list(rect), **({"rgb": [float(v) for v in rgb]} if rgb is not None else {})}}
 
 
 def write_capture_json(capture, folder):
@@ -408,23 +554,41 @@ def write_maps(maps, folder, previews=True, extra_files=None):
     return Path(folder)
 
 
-def load_maps(folder):
-    """Read and check a maps folder (SPEC section 4) into :class:`WoodMaps`."""
+def map_paths(folder):
+    """Check a maps folder's maps.json (SPEC section 4) without reading images.
+
+    Returns (path of maps.json, its document, {map name: Path} of the four maps).
+    Raises MissingFileError for a missing maps.json, map entry or map file,
+    FormatError for anything else wrong.
+    """
     path, doc = _load_json(folder, "maps")
-    folder = path.parent
-    width = _require(doc, path, "width", "positive_int")
-    height = _require(doc, path, "height", "positive_int")
-    pitch = float(doc.get("pixel_pitch_m", 1e-5))
-    ior = float(doc.get("ior", 1.55))
+    _require(doc, path, "width", "positive_int")
+    _require(doc, path, "height", "positive_int")
     entries = _require(doc, path, "maps")
     if not isinstance(entries, dict):
         raise FormatError(f"{path}: 'maps' must be an object of map name -> file")
-    arrays = {}
+    files = {}
     for name in MAP_NAMES:
         if name not in entries:
-            raise FormatError(f"{path}: 'maps' has no {name!r}")
+            raise MissingFileError(f"{path}: 'maps' has no {name!r}")
+        files[name] = path.parent / str(entries[name])
+        if not files[name].is_file():
+            raise MissingFileError(f"{files[name]}: {name} map file not found")
+    return path, doc, files
+
+
+def load_maps(folder):
+    """Read and check a maps folder (SPEC section 4) into :class:`WoodMaps`."""
+    path, doc, files = map_paths(folder)
+    folder = path.parent
+    width, height = doc["width"], doc["height"]
+    pitch = float(doc.get("pixel_pitch_m", 1e-5))
+    ior = float(doc.get("ior", 1.55))
+    entries = doc["maps"]
+    arrays = {}
+    for name in MAP_NAMES:
         channels = (("R", "G", "B"),) if MAP_CHANNELS[name] == 3 else (("Y",), ("R",))
-        arrays[name] = read_image(folder / entries[name], channels, size=(width, height))
+        arrays[name] = read_image(files[name], channels, size=(width, height))
     arrays["highlight_width"] = arrays["highlight_width"][..., 0]
     if (arrays["highlight_width"] <= 0).any():
         raise FormatError(f"{folder / entries['highlight_width']}: highlight width must be positive everywhere")

@@ -43,15 +43,61 @@ def render_light(maps, light, camera, ior=None, coat_roughness=model.DEFAULT_COA
     """The clean image (rows, width, 3) of ``maps`` under one light (a formats.Light)."""
     rows = rows or (0, maps.height)
     positions = formats.pixel_positions(maps.width, maps.height, maps.pixel_pitch_m, *rows)
+    sl = slice(*rows)
+    return _render({name: getattr(maps, name)[sl] for name in formats.MAP_NAMES}, positions, light, camera,
+                   ior or maps.ior, coat_roughness, coat_weight, values)
+
+
+def _render(arrays, positions, light, camera, ior, coat_roughness=model.DEFAULT_COAT_ROUGHNESS,
+            coat_weight=model.DEFAULT_COAT_WEIGHT, values="radiance"):
+    """SPEC section 2 at pixel ``positions`` (..., 3) with map ``arrays`` (name -> (..., c))."""
     wo = geometry.view_directions(camera, positions)
     wi, irradiance = geometry.light_directions(light, positions)
-    sl = slice(*rows)
-    brdf = model.wood_brdf(wi.astype(np.float32), wo.astype(np.float32), maps.diffuse[sl],
-                           maps.fiber_color[sl], maps.fiber_direction[sl], maps.highlight_width[sl],
-                           ior or maps.ior, coat_roughness, coat_weight)
+    brdf = model.wood_brdf(wi.astype(np.float32), wo.astype(np.float32), arrays["diffuse"],
+                           arrays["fiber_color"], arrays["fiber_direction"], arrays["highlight_width"],
+                           ior, coat_roughness, coat_weight)
     if values == "brdf":
         return brdf
     return (brdf * irradiance).astype(np.float32)
+
+
+def _render_banded(maps, light, camera, values, band_rows=256):
+    """render_light in row bands (bounded temporaries), into one (H, W, 3) float32 image."""
+    image = np.empty((maps.height, maps.width, 3), np.float32)
+    for row in range(0, maps.height, band_rows):
+        end = min(maps.height, row + band_rows)
+        image[row:end] = render_light(maps, light, camera, values=values, rows=(row, end))
+    return image
+
+
+@dataclasses.dataclass
+class Photography:
+    """How the simulated camera records each light (docs/formats.md, docs/capture.md).
+
+    brackets:     0 writes one EXR per light (values as rendered); N > 0 writes N
+                  LDR exposures per light, ``ratio`` apart, clipped and quantised
+                  to ``bits`` with the ``transfer`` curve, as ``image_format`` files.
+                  The shortest exposure maps the full scale (Noise.full_scale) to code 1.
+    white_albedo: also photograph a flat white target of this albedo (RGB) under
+                  every light (``white_reference``); its noise is the sample's
+                  relative noise / sqrt(white_frames) (an average of frames).
+    vignetting:   camera falloff 1 - v r^2 (r = 1 at the image corner) on every
+                  photograph, unknown to the fitter (the white reference measures it).
+    """
+    brackets: int = 0
+    ratio: float = 4.0
+    bits: int = 8
+    transfer: str = "srgb"
+    image_format: str = "png"
+    white_albedo: tuple | None = None
+    white_frames: int = 8
+    vignetting: float = 0.0
+
+    def vignette(self, width, height, rows=None):
+        """(H, W, 1) float32 falloff."""
+        y, x = np.mgrid[0:height, 0:width].astype(np.float64)
+        r2 = ((x + 0.5 - width / 2) ** 2 + (y + 0.5 - height / 2) ** 2) / ((width / 2) ** 2 + (height / 2) ** 2)
+        return (1.0 - self.vignetting * r2).astype(np.float32)[..., None]
 
 
 def rig_lights(rig):
@@ -66,26 +112,47 @@ def rig_lights(rig):
     return lights
 
 
-def simulate(maps, rig, noise=None, folder=None, progress=null_progress, dtype="half"):
+def simulate(maps, rig, noise=None, folder=None, progress=null_progress, dtype="half", photography=None):
     """Write a capture of ``maps`` under ``rig`` (rig.Rig) to ``folder`` atomically; return its path.
 
-    The capture has the size of the maps.
+    The capture has the size of the maps. ``photography`` (:class:`Photography`):
+    brackets, white reference, vignetting.
     """
     extra = {"rings": [dataclasses.asdict(r) for r in rig.rings]}
-    return simulate_lights(maps, rig_lights(rig), rig.camera_json(), rig.values, noise, folder, progress, dtype, extra)
+    return simulate_lights(maps, rig_lights(rig), rig.camera_json(), rig.values, noise, folder, progress, dtype,
+                           extra, photography)
 
 
 def simulate_lights(maps, lights, camera, values="radiance", noise=None, folder=None, progress=null_progress,
-                    dtype="half", extra=None):
+                    dtype="half", extra=None, photography=None):
     """Render ``maps`` under each of ``lights`` (formats.Light) with the NumPy model and write
-    the capture (see :func:`write_capture`)."""
-    images = []
-    for index, light in enumerate(lights):
-        images.append(render_light(maps, light, camera, values=values))
-        progress(index + 1, 2 * len(lights), "simulate")
-    return write_capture(folder, maps, lights, camera, values, images, noise,
-                         lambda done, total, label: progress(len(lights) + done, 2 * len(lights), label),
-                         dtype, extra)
+    the capture, one light at a time (memory: one image, never the stack).
+
+    The full scale comes from a pre-pass on every 4th pixel of every 4th row (the
+    stack's 99.9th percentile x 1.25, as :func:`write_capture` computes it; a
+    coarser grid for stacks of more than 2^24 such values).
+    """
+    noise = noise or Noise()
+    photography = photography or Photography()
+    if photography.white_albedo is not None:
+        values = "radiance"   # a white reference calibrates radiance photographs
+    full_scale = noise.full_scale
+    if not full_scale:
+        rng = np.random.default_rng(noise.seed + 104729)
+        led_factor = _led_factor(noise, len(lights), rng)
+        # Every 4th pixel (as write_capture), coarser for big stacks: at most ~2^24 values.
+        stride = max(4, int(np.ceil(np.sqrt(len(lights) * maps.width * maps.height * 3 / 2 ** 24))))
+        positions = formats.pixel_positions(maps.width, maps.height, maps.pixel_pitch_m)[::stride, ::stride]
+        arrays = {name: getattr(maps, name)[::stride, ::stride] for name in formats.MAP_NAMES}
+        falloff = photography.vignette(maps.width, maps.height)[::stride, ::stride] if photography.vignetting else 1.0
+        coarse = np.empty((len(lights),) + positions.shape, np.float32)
+        for i, light in enumerate(lights):
+            coarse[i] = _render(arrays, positions, light, camera, maps.ior, values=values) * led_factor[i] * falloff
+        full_scale = 1.25 * float(np.quantile(coarse, 0.999)) or 1.0
+        del coarse
+    render = lambda index: _render_banded(maps, lights[index], camera, values)  # noqa: E731
+    return _write(folder, maps, lights, camera, values, render, noise, progress, dtype, extra, photography,
+                  full_scale)
 
 
 def write_capture(folder, maps, lights, camera, values, images, noise=None, progress=null_progress,
@@ -94,21 +161,77 @@ def write_capture(folder, maps, lights, camera, values, images, noise=None, prog
     and the truth maps (``truth/``) to ``folder``, atomically. Used by the NumPy simulator and by
     the add-on's Cycles renders alike, so both get the same noise."""
     noise = noise or Noise()
-    rng = np.random.default_rng(noise.seed + 104729)
-    led_factor = 1.0 + noise.led_error * rng.standard_normal((len(lights), 3)).clip(-3, 3)
-    images = [image * led_factor[index].astype(np.float32) for index, image in enumerate(images)]
     full_scale = noise.full_scale
     if not full_scale:
-        full_scale = 1.25 * float(np.quantile(np.stack([im[::4, ::4] for im in images]), 0.999)) or 1.0
+        rng = np.random.default_rng(noise.seed + 104729)
+        led_factor = _led_factor(noise, len(lights), rng)
+        full_scale = 1.25 * float(np.quantile(np.stack([im[::4, ::4] * led_factor[i].astype(np.float32)
+                                                        for i, im in enumerate(images)]), 0.999)) or 1.0
+    return _write(folder, maps, lights, camera, values, lambda index: images[index], noise, progress, dtype,
+                  extra, Photography(), full_scale)
+
+
+def _led_factor(noise, count, rng):
+    return 1.0 + noise.led_error * rng.standard_normal((count, 3)).clip(-3, 3)
+
+
+def _write(folder, maps, lights, camera, values, render, noise, progress, dtype, extra, photography, full_scale):
+    """Noise, camera and files, one light at a time; see :func:`simulate_lights`."""
+    from . import hdr
+    rng = np.random.default_rng(noise.seed + 104729)
+    led_factor = _led_factor(noise, len(lights), rng)
+    bracketed = photography.brackets > 0
+    # Brackets quantise in the camera (photography.bits), not in the noise model.
+    sample_noise = dataclasses.replace(noise, bits=0) if bracketed else noise
+    times = hdr.bracket_times(photography.brackets, photography.ratio, 1.0 / full_scale) if bracketed else None
+    falloff = photography.vignette(maps.width, maps.height) if photography.vignetting else None
+    white = photography.white_albedo is not None
+    white_noise = dataclasses.replace(noise, relative=noise.relative / np.sqrt(max(photography.white_frames, 1)),
+                                      read=noise.read / np.sqrt(max(photography.white_frames, 1)), bits=0, led_error=0.0)
+    white_rng = np.random.default_rng(noise.seed + 15485863)
     simulated = {"noise": dataclasses.asdict(noise), **(extra or {})}
-    capture = formats.Capture(Path(folder), maps.width, maps.height, maps.pixel_pitch_m, maps.ior,
-                              values, camera, lights, extra={"truth": "truth", "simulated": simulated})
+    if bracketed or white or photography.vignetting:
+        simulated["photography"] = dataclasses.asdict(photography)
+    out_lights, white_sources = [], []
     with formats.atomic_folder(folder) as staging:
-        for index, (light, image) in enumerate(zip(lights, images)):
-            if not noise.is_clean:
-                image = add_noise(image, noise, full_scale, rng)
-            formats.write_image(staging / light.file, image, dtype=dtype)
-            progress(index + 1, len(lights), "write")
+
+        def record(stem, image, image_noise, image_rng):
+            """Write one photograph (EXR or brackets); return [(file, exposure_s)]."""
+            if not image_noise.is_clean:
+                image = add_noise(image, image_noise, full_scale, image_rng)
+            if not bracketed:
+                formats.write_image(staging / f"{stem}.exr", image, dtype=dtype)
+                return [(f"{stem}.exr", 1.0)]
+            sources = []
+            for k, seconds in enumerate(times):
+                name = f"{stem}_e{k}.{photography.image_format}"
+                codes = hdr.expose(image, seconds, photography.transfer, photography.bits)
+                formats.write_image(staging / name, codes)
+                sources.append((name, seconds))
+            return sources
+
+        for index, light in enumerate(lights):
+            image = render(index) * led_factor[index].astype(np.float32)
+            if falloff is not None:
+                image = image * falloff
+            stem = light.file.rsplit(".", 1)[0] if light.file else f"orbit_{index:03d}"
+            sources = record(stem, image, sample_noise, rng)
+            out_lights.append(dataclasses.replace(light, file=None if bracketed else sources[0][0],
+                                                  exposures=sources if bracketed else None))
+            if white:
+                # A Lambertian target under the same (true) LED: L = a / pi * E cos (SPEC section 2).
+                positions = formats.pixel_positions(maps.width, maps.height, maps.pixel_pitch_m)
+                _, irradiance = geometry.light_directions(light, positions)
+                target = (np.asarray(photography.white_albedo) / np.pi * irradiance * led_factor[index]).astype(np.float32)
+                if falloff is not None:
+                    target = target * falloff
+                white_sources.append(record(f"white_{index:03d}", target, white_noise, white_rng))
+            progress(index + 1, len(lights), "simulate")
+        capture = formats.Capture(Path(folder), maps.width, maps.height, maps.pixel_pitch_m, maps.ior,
+                                  values, camera, out_lights, extra={"truth": "truth", "simulated": simulated},
+                                  transfer=photography.transfer if bracketed else "srgb",
+                                  white_reference={"albedo": np.asarray(photography.white_albedo, float),
+                                                   "sources": white_sources} if white else None)
         formats.write_capture_json(capture, staging)
         formats.write_maps(maps, staging / "truth", previews=False)
     return Path(folder)

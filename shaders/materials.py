@@ -20,7 +20,6 @@ Design and measured fidelity: docs/shaders.md.
 from __future__ import annotations
 
 import contextlib
-import json
 import math
 import warnings
 from pathlib import Path
@@ -29,13 +28,13 @@ import bpy
 
 from . import SHADER_DIR, osl_source_path
 
-try:  # the add-on imports shaders as a sibling package of fitter
-    from fitter.formats import MAP_NAMES, FormatError
-except ImportError:  # pragma: no cover - add-on installed without fitter on sys.path
-    MAP_NAMES = ("diffuse", "fiber_color", "fiber_direction", "highlight_width")
+try:  # inside the built extension, fitter is a sibling subpackage of shaders
+    from ..fitter import formats
+except (ImportError, ValueError):  # the repository: fitter and shaders are top-level packages
+    from fitter import formats
 
-    class FormatError(ValueError):
-        """A capture, maps folder or image that cannot be used; the text names the file."""
+FormatError = formats.FormatError
+MAP_NAMES = formats.MAP_NAMES
 
 NODE_GROUP_NAME = "Woodscan Wood BSDF"
 VARIANTS = ("osl", "node_group", "probe")
@@ -47,7 +46,7 @@ OSL_MAP_INPUTS = {"diffuse": "DiffuseMap", "fiber_color": "FiberColorMap",
 MAX_TILT = 0.6
 
 
-class MissingMapError(FormatError):
+class MissingMapError(formats.MissingFileError):
     """A maps folder lacks maps.json or one of the four map files."""
 
 
@@ -59,24 +58,10 @@ def map_files(maps_dir):
     Raises MissingMapError naming the missing file, FormatError for a bad maps.json.
     """
     folder = Path(bpy.path.abspath(str(maps_dir))).resolve()
-    doc_path = folder / "maps.json"
-    if not doc_path.is_file():
-        raise MissingMapError(f"{doc_path}: file not found (not a Woodscan maps folder)")
     try:
-        doc = json.loads(doc_path.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise FormatError(f"{doc_path}: not valid JSON ({exc})") from None
-    if not isinstance(doc, dict) or doc.get("format") != "woodscan-maps":
-        raise FormatError(f"{doc_path}: not a woodscan-maps file (\"format\" must be \"woodscan-maps\")")
-    entries = doc.get("maps") if isinstance(doc.get("maps"), dict) else {}
-    files = {}
-    for name in MAP_NAMES:
-        if name not in entries:
-            raise MissingMapError(f"{doc_path}: no {name!r} map listed under \"maps\"")
-        path = folder / str(entries[name])
-        if not path.is_file():
-            raise MissingMapError(f"{path}: {name} map file not found")
-        files[name] = path
+        _, doc, files = formats.map_paths(folder)
+    except formats.MissingFileError as exc:
+        raise MissingMapError(str(exc)) from None
     return files, doc
 
 

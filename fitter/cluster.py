@@ -1,0 +1,152 @@
+"""Acceleration from the thesis's future work (section 5.1, Fig. 4.20): quantise the
+orbit signals, fit one representative per cluster of equal codes, then give every
+pixel its own colours and a short per-pixel refinement.
+
+The code of a pixel is the shape of its grey orbit signal, not its level: the
+signal averaged into ``bins`` groups of neighbouring lights (per ring, in
+azimuth order), its floor and range removed, quantised to ``levels`` steps.
+Pixels whose highlight is weaker than ``contrast`` of their mean share one
+"diffuse" code. The lobe parameters (azimuth, elevation, width) depend only on
+that shape; colours are solved per pixel, so two pixels of one cluster can
+differ in colour freely. Shapes: ``P`` pixels, ``n`` lights, ``U`` clusters.
+"""
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import numpy as np
+
+from . import fit, formats, model
+
+
+@dataclasses.dataclass
+class ClusterOptions:
+    bins: int = 32              # light groups per code (all rings together)
+    levels: int = 8             # quantisation steps of the normalised shape
+    contrast: float = 0.05      # highlight range below this fraction of the mean: "diffuse" code
+    refine_iterations: int = 2  # per-pixel Levenberg-Marquardt steps after the cluster fit
+
+
+def light_order(capture):
+    """Light indices by ring (lowest incidence first) and azimuth: (n,)."""
+    order = []
+    for indices, azimuths in fit.ring_groups(capture):
+        order.extend(np.asarray(indices)[np.argsort(azimuths % (2 * np.pi))])
+    return np.asarray(order)
+
+
+def orbit_codes(grey, order, options=ClusterOptions()):
+    """Cluster labels of grey orbit signals by their quantised shape.
+
+    grey: (P, n); order: (n,) light indices in ring/azimuth order. Returns labels (P,)
+    in [0, U) and the index of one member of each cluster (U,).
+    """
+    groups = np.array_split(order, min(options.bins, len(order)))
+    binned = np.stack([grey[:, g].mean(axis=-1) for g in groups], axis=-1)      # (P, bins)
+    low, high = binned.min(axis=-1, keepdims=True), binned.max(axis=-1, keepdims=True)
+    shape = (binned - low) / np.maximum(high - low, 1e-30)
+    codes = np.round(shape * (options.levels - 1)).astype(np.uint8)
+    diffuse = (high - low)[:, 0] < options.contrast * np.maximum(grey.mean(axis=-1), 1e-30)
+    codes[diffuse] = 0
+    _, first, labels = np.unique(codes, axis=0, return_index=True, return_inverse=True)
+    return labels.reshape(-1), first
+
+
+def cluster_means(signal, labels, count):
+    """Mean signal of each cluster: (P, n, 3), (P,) -> (U, n, 3) (averaging lowers the noise)."""
+    order = np.argsort(labels, kind="stable")
+    sorted_labels = labels[order]
+    starts = np.flatnonzero(np.r_[True, sorted_labels[1:] != sorted_labels[:-1]])
+    sums = np.add.reduceat(signal[order].astype(np.float64), starts, axis=0)
+    sizes = np.diff(np.r_[starts, len(labels)])
+    out = np.zeros((count,) + signal.shape[1:])
+    out[sorted_labels[starts]] = sums / sizes[:, None, None]
+    return out.astype(np.float32)
+
+
+def fit_signals(signal, geom, ior, rings, order, options=None, cluster_options=ClusterOptions(), chunk=8192):
+    """Clustered fit of coat-free BRDF signals (P, n, 3) with fit.OrbitGeometry ``geom``.
+
+    Returns fit.BandResult for all pixels, labels (P,), and timings (seconds).
+    """
+    options = options or fit.FitOptions()
+    timings = {}
+    t0 = time.perf_counter()
+    pixels = signal.shape[0]
+    labels, first = orbit_codes(signal.mean(axis=-1), order, cluster_options)
+    means = cluster_means(signal, labels, len(first))
+    timings["quantise_s"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    pick = lambda a, idx: a[idx] if a.shape[0] > 1 else a  # noqa: E731
+    reps = fit.fit_band(means, fit.OrbitGeometry(pick(geom.wi, first), pick(geom.wo, first)), ior, rings, options)
+    timings["representatives_s"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    out = fit.BandResult(np.zeros((pixels, 3), np.float32), np.zeros((pixels, 3), np.float32), np.zeros(pixels),
+                         np.zeros(pixels), np.zeros(pixels), np.zeros(pixels, np.int32), np.zeros(pixels, np.float32),
+                         reps.irls_steps[labels], np.zeros(pixels, np.int32))
+    for start in range(0, pixels, chunk):
+        part = np.arange(start, min(pixels, start + chunk))
+        y = signal[part]
+        band = fit.OrbitGeometry(pick(geom.wi, part), pick(geom.wo, part))
+        s_in, s_out = band.refracted(ior)
+        t_io = band.transmittance(ior).astype(np.float32)
+        diffuse_basis = (t_io / np.pi).astype(np.float32)
+        energy = fit.signal_energy(y)
+        label = labels[part]
+        params = np.stack([reps.azimuth[label], reps.elevation[label], reps.log_beta[label]], -1)
+        lobe, _, psi_h = fit.lobe_and_gradient(s_in, s_out, params[:, 0], params[:, 1], params[:, 2], gradient=False)
+        k_d, k_f, rss = fit.solve_colours(y, diffuse_basis, t_io * lobe, energy)
+        steps = np.zeros(len(part), np.int32)
+        if cluster_options.refine_iterations > 0:
+            params, k_d, k_f, rss, steps, lobe, psi_h = fit.refine(
+                y, energy, s_in, s_out, t_io, diffuse_basis, params, k_d, k_f, rss, lobe, psi_h,
+                cluster_options.refine_iterations)
+        # fit_case and fit_error as fit.fit_band defines them (docs/formats.md).
+        grey = y.mean(axis=-1)
+        fiber_signal = (k_f.mean(-1)[:, None] * t_io * lobe).max(axis=-1)
+        level = np.maximum(grey.mean(axis=-1), 1e-12)
+        case = np.where(fiber_signal < 0.05 * level, fit.FIT_DIFFUSE,
+                        np.where((psi_h.min(-1) < 0) & (psi_h.max(-1) > 0), fit.FIT_TWO_LOBES, fit.FIT_ONE_LOBE))
+        out.diffuse[part], out.fiber_color[part] = k_d, k_f
+        out.azimuth[part], out.elevation[part], out.log_beta[part] = params[:, 0], params[:, 1], params[:, 2]
+        out.fit_case[part] = case
+        out.fit_error[part] = np.sqrt(rss / (y.shape[1] * 3)) / level
+        out.refine_steps[part] = steps
+    timings["per_pixel_s"] = time.perf_counter() - t0
+    return out, labels, timings
+
+
+def band_result_maps(result, height, width, pixel_pitch_m, ior):
+    """fit.BandResult of a whole image -> formats.WoodMaps (with fit_case, fit_error)."""
+    shape = (height, width)
+    u = model.canonical_axis(model.fiber_axis(result.azimuth, result.elevation))
+    return formats.WoodMaps(result.diffuse.reshape(shape + (3,)), result.fiber_color.reshape(shape + (3,)),
+                            u.reshape(shape + (3,)).astype(np.float32),
+                            np.exp(result.log_beta).reshape(shape).astype(np.float32), pixel_pitch_m, ior,
+                            extra={"fit_case": result.fit_case.reshape(shape).astype(np.float32),
+                                   "fit_error": result.fit_error.reshape(shape)})
+
+
+def fit_capture(capture_dir, options=None, cluster_options=ClusterOptions()):
+    """Clustered fit of a whole capture folder held in memory (benchmark-sized captures).
+
+    Returns (formats.WoodMaps, report dict with the unique fraction and timings).
+    """
+    from .baselines import read_orbit, subtract_coat
+
+    options = options or fit.FitOptions()
+    capture = capture_dir if isinstance(capture_dir, formats.Capture) else formats.load_capture(capture_dir)
+    t0 = time.perf_counter()
+    signal, geom = read_orbit(capture)
+    read_s = time.perf_counter() - t0
+    signal = subtract_coat(signal, geom.wi, geom.wo, capture.ior, options.coat_roughness, options.coat_weight)
+    result, labels, timings = fit_signals(signal, geom, capture.ior, fit._prepare_rings(capture),
+                                          light_order(capture), options, cluster_options)
+    maps = band_result_maps(result, capture.height, capture.width, capture.pixel_pitch_m, capture.ior)
+    clusters = int(labels.max()) + 1
+    report = {"pixels": int(labels.size), "clusters": clusters, "unique_fraction": clusters / labels.size,
+              "read_s": read_s, **timings, "fit_s": sum(timings.values())}
+    return maps, report

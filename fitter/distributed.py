@@ -1,0 +1,90 @@
+"""Tile-parallel fits on Dask (``dask.distributed``): ``fit --scheduler ADDRESS`` or ``--workers N``.
+
+The image is cut into tiles of whole row bands of the single-process band
+partition (:func:`fitter.fit.band_rows`, from row 0), each tile is fitted by
+:func:`fitter.fit.fit_rows` on a worker that opens the capture folder itself
+(workers must see the same files: a shared disk), and the tiles are put
+together in the client, which then runs the same whole-image finish as
+:func:`fitter.fit.fit_capture`. Every band sees the same pixels as in a
+single-process fit, so the maps are identical. Dask is imported lazily.
+"""
+from __future__ import annotations
+
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+
+from . import fit, formats
+from .progress import null_progress
+
+
+def _fit_tile(capture_folder, row_begin, row_end, options):
+    maps, stats = fit.fit_rows(formats.load_capture(capture_folder), row_begin, row_end, options)
+    return row_begin, row_end, maps, stats
+
+
+def tiles(capture, options, tile_bands=None, workers=1):
+    """[(row_begin, row_end)] of whole bands; by default about 4 tiles per worker."""
+    rows = fit.band_rows(capture, options)
+    bands = math.ceil(capture.height / rows)
+    per_tile = tile_bands or max(1, math.ceil(bands / max(4 * workers, 1)))
+    return [(b * rows, min(capture.height, (b + per_tile) * rows)) for b in range(0, bands, per_tile)]
+
+
+def fit_capture_distributed(capture_dir, maps_dir=None, options=None, scheduler=None, workers=None,
+                            tile_bands=None, progress=null_progress, processes=True):
+    """Like :func:`fitter.fit.fit_capture` (same maps, same report keys), on a Dask cluster.
+
+    scheduler: address of a running scheduler ("tcp://host:8786"), or a
+    ``distributed.Client``; else a LocalCluster of ``workers`` workers
+    (``processes=False``: threads in this process) is started and stopped here.
+    """
+    try:
+        from dask import distributed
+    except ImportError as exc:   # pragma: no cover - dask is in requirements.txt
+        raise RuntimeError(f"tile-parallel fits need dask.distributed ({exc})") from None
+    options = options or fit.FitOptions()
+    start = time.perf_counter()
+    capture = formats.load_capture(capture_dir)
+    rings = fit._prepare_rings(capture)   # noqa: SLF001 - the same checks before any work is sent
+    cluster = None
+    if isinstance(scheduler, distributed.Client):
+        client, own_client = scheduler, False
+    else:
+        if scheduler is None:
+            cluster = distributed.LocalCluster(n_workers=workers or 2, threads_per_worker=1, processes=processes,
+                                               dashboard_address=None)
+            scheduler = cluster
+        client, own_client = distributed.Client(scheduler), True
+    try:
+        count = len(client.scheduler_info().get("workers", {})) or (workers or 1)
+        parts = tiles(capture, options, tile_bands, count)
+        folder = str(Path(capture.folder).resolve())
+        futures = [client.submit(_fit_tile, folder, r0, r1, options, pure=False) for r0, r1 in parts]
+        out = {name: np.zeros((capture.height, capture.width, 3), np.float32)
+               for name in ("diffuse", "fiber_color", "fiber_direction")}
+        out.update({name: np.zeros((capture.height, capture.width), np.float32)
+                    for name in ("highlight_width", "fit_case", "fit_error")})
+        stats = {"timings": {"read_s": 0.0, "fit_s": 0.0}, "pixels": 0, "irls_steps_sum": 0.0,
+                 "refine_steps_sum": 0.0, "saturated_samples": 0}
+        done = 0
+        for future in distributed.as_completed(futures):
+            r0, r1, maps, part = future.result()
+            for name, array in maps.items():
+                out[name][r0:r1] = array
+            for key in ("pixels", "irls_steps_sum", "refine_steps_sum", "saturated_samples"):
+                stats[key] += part[key]
+            for key, value in part["timings"].items():
+                stats["timings"][key] += value   # summed over workers: CPU seconds, not wall time
+            done += r1 - r0
+            progress(done, capture.height, "fit")
+    finally:
+        if own_client:
+            client.close()
+        if cluster is not None:
+            cluster.close()
+    stats["timings"]["total_s"] = time.perf_counter() - start
+    stats["report_extra"] = {"distributed": {"tiles": len(parts), "workers": count}}
+    return fit.finish_fit(capture, out, stats, options, len(rings), maps_dir)

@@ -1,0 +1,96 @@
+"""Peak memory and time of a large fit (issue 6): the fitter and the simulator stream.
+
+    .venv/bin/python tests/bench/fit_large.py [--size 4096] [--lights 100] [--brackets 0] [--fast] [--tile K] [--no-fill]
+
+Simulates (cached under out/bench/large-*) a SIZE x SIZE capture with LIGHTS
+LEDs on the 60 degree ring, one light at a time (half EXR, or with
+``--brackets N`` N 8-bit PNG exposures per light plus a white reference),
+then fits it. Each step runs in its own process and reports its own peak
+resident memory (VmHWM from /proc/self/status; ru_maxrss would be inherited
+across exec). Prints one JSON line per step.
+
+``--tile K`` builds the SIZE x SIZE capture from the simulated (SIZE/K)^2 one
+by repeating each image K x K (the simulator renders a 16 MP light in ~35 s on
+a shared 2-core machine, so 100 lights take an hour); the fitter's time and
+memory do not depend on what the pixels show.
+"""
+import argparse
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+
+STEP = """
+import sys, time, json
+sys.path.insert(0, {root!r})
+def peak_rss_mb():
+    for line in open("/proc/self/status"):
+        if line.startswith("VmHWM:"):
+            return int(line.split()[1]) / 1024
+from fitter import fit, rig, simulate, synth
+start = time.perf_counter()
+if {step!r} == "simulate":
+    maps = synth.synthesize("oak", 0, {size}, {size})
+    the_rig = rig.Rig(rings=[rig.Ring(count={lights})], width={size}, height={size})
+    photo = simulate.Photography(brackets={brackets}, white_albedo=(0.8, 0.8, 0.8) if {brackets} else None)
+    simulate.simulate(maps, the_rig, simulate.Noise(relative=0.02), {capture!r}, photography=photo)
+    extra = {{}}
+else:
+    options = fit.FitOptions(refine_iterations=0 if {fast} else 8, axis_candidates=1 if {fast} else 2,
+                             fill_matte={fill})
+    _, report = fit.fit_capture({capture!r}, None, options)
+    extra = {{"pixels_per_second": report["pixels_per_second"], "read_s": report["timings"]["read_s"]}}
+print(json.dumps({{"step": {step!r}, "seconds": round(time.perf_counter() - start, 1),
+                  "peak_rss_mb": round(peak_rss_mb(), 1), **extra}}))
+"""
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--size", type=int, default=4096)
+    parser.add_argument("--lights", type=int, default=100)
+    parser.add_argument("--brackets", type=int, default=0)
+    parser.add_argument("--fast", action="store_true", help="thesis method only (fit --fast)")
+    parser.add_argument("--no-fill", action="store_true", help="fit without the whole-image matte fill")
+    parser.add_argument("--tile", type=int, default=1, help="repeat a (SIZE/K)^2 simulated capture K x K")
+    args = parser.parse_args()
+    capture = ROOT / "out" / "bench" / f"large-{args.size}-{args.lights}-b{args.brackets}"
+    if args.tile > 1:
+        capture = capture.with_name(capture.name + f"-tiled{args.tile}")
+        if not (capture / "capture.json").is_file():
+            tile(capture.with_name(f"large-{args.size // args.tile}-{args.lights}-b{args.brackets}"), capture, args.tile)
+    steps = [] if (capture / "capture.json").is_file() else ["simulate"]
+    for step in steps + ["fit"]:
+        code = STEP.format(root=str(ROOT), step=step, size=args.size, lights=args.lights,
+                           brackets=args.brackets, fast=args.fast, capture=str(capture), fill=not args.no_fill)
+        result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+        if result.returncode:
+            sys.exit(f"{step} failed:\n{result.stderr}")
+        line = json.loads(result.stdout.strip().splitlines()[-1])
+        line.update(size=args.size, lights=args.lights, brackets=args.brackets, fast=args.fast,
+                    fill_matte=not args.no_fill, tile=args.tile)
+        print(json.dumps(line), flush=True)
+
+
+def tile(source, target, k):
+    sys.path.insert(0, str(ROOT))
+    import numpy as np
+    from fitter import formats
+    if not (source / "capture.json").is_file():
+        sys.exit(f"{source}: simulate it first (fit_large.py without --tile, at the smaller size)")
+    capture = formats.load_capture(source)
+    assert not any(light.exposures for light in capture.lights), "tiling is for EXR captures"
+    with formats.atomic_folder(target) as staging:
+        for light in capture.lights:
+            image = formats.read_image(source / light.file)
+            formats.write_image(staging / light.file, np.tile(image, (k, k, 1)))
+        capture.width, capture.height = capture.width * k, capture.height * k
+        capture.extra = {"tiled_from": str(source), "tile": k}
+        formats.write_capture_json(capture, staging)
+
+
+if __name__ == "__main__":
+    main()

@@ -519,7 +519,7 @@ class WOODSCAN_OT_fit(bpy.types.Operator, _LongOperator):
         capture = formats.load_capture(capture_dir)  # bad input fails here, before any thread starts
         iterations = 0 if self.setting(context, "fast") else self.setting(context, "refine_iterations")
         return {"capture": capture, "maps_dir": self.folder(context, "maps_dir", "maps"),
-                "options": fit.FitOptions(refine_iterations=iterations)}
+                "options": fit.thesis_options() if iterations == 0 else fit.FitOptions(refine_iterations=iterations)}
 
     def _fit(self, params, progress):
         return fit.fit_capture(params["capture"], params["maps_dir"], params["options"], progress=progress)

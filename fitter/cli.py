@@ -92,9 +92,9 @@ def cmd_simulate(args):
 
 
 def fit_options(args):
-    return fit.FitOptions(refine_iterations=0 if args.fast else args.iterations,
-                          axis_candidates=1 if args.fast else 2,
-                          chunk_pixels=args.chunk_pixels, threads=args.threads)
+    if args.fast:
+        return fit.thesis_options(chunk_pixels=args.chunk_pixels, threads=args.threads)
+    return fit.FitOptions(refine_iterations=args.iterations, chunk_pixels=args.chunk_pixels, threads=args.threads)
 
 
 def cmd_fit(args):

@@ -143,7 +143,7 @@ def fit_capture(capture_dir, options=None, cluster_options=ClusterOptions()):
     signal, geom = read_orbit(capture)
     read_s = time.perf_counter() - t0
     signal = subtract_coat(signal, geom.wi, geom.wo, capture.ior, options.coat_roughness, options.coat_weight)
-    result, labels, timings = fit_signals(signal, geom, capture.ior, fit._prepare_rings(capture),
+    result, labels, timings = fit_signals(signal, geom, capture.ior, fit.prepare_rings(capture),
                                           light_order(capture), options, cluster_options)
     maps = band_result_maps(result, capture.height, capture.width, capture.pixel_pitch_m, capture.ior)
     clusters = int(labels.max()) + 1

@@ -48,7 +48,7 @@ def fit_capture_distributed(capture_dir, maps_dir=None, options=None, scheduler=
     options = options or fit.FitOptions()
     start = time.perf_counter()
     capture = formats.load_capture(capture_dir)
-    rings = fit._prepare_rings(capture)   # noqa: SLF001 - the same checks before any work is sent
+    rings = fit.prepare_rings(capture)   # the same checks before any work is sent
     cluster = None
     if isinstance(scheduler, distributed.Client):
         client, own_client = scheduler, False

@@ -35,12 +35,19 @@ class FitOptions:
     azimuth_samples: int = 0          # fold axes over 180 degrees (0: twice the ring's lights)
     axis_penalty: float = 0.5         # weight of the high-intensity penalty on fold axes
     axis_candidates: int = 2          # 2: also try the axis 90 degrees away, keep the better fit
+    elevation_starts_deg: tuple = (-36.0, -24.0, -12.0, 12.0, 24.0, 36.0)  # compete with the IRLS elevation
     chunk_pixels: int = 8192          # pixels per row band (memory bound; small bands stay in cache)
     threads: int = 0                  # threads fitting bands (0: up to 2, one per core)
     fill_matte: bool = True           # give matte pixels the axis and width of their fibrous neighbours
     subtract_coat: bool = True        # remove the (tiny) GGX coat before fitting
     coat_roughness: float = model.DEFAULT_COAT_ROUGHNESS
     coat_weight: float = model.DEFAULT_COAT_WEIGHT
+
+
+def thesis_options(**overrides):
+    """The thesis method alone (Algorithm 1, ``fit --fast``): one fold axis, the IRLS
+    elevation and width, linear colours; no extra starts and no model refinement."""
+    return FitOptions(**{"refine_iterations": 0, "axis_candidates": 1, "elevation_starts_deg": (), **overrides})
 
 
 # --------------------------------------------------------------------------- signal geometry
@@ -440,15 +447,20 @@ def fit_band(signal, geom, ior, rings, options):
         beta = np.clip(sigma * np.cos(elevation), *BETA_RANGE)
         bad = ~np.isfinite(elevation) | ~np.isfinite(beta)
         elevation, beta = np.where(bad, 0.0, elevation), np.where(bad, 0.2, beta)
-        lobe, _, psi_h = lobe_and_gradient(s_in, s_out, azimuth, elevation, np.log(beta), gradient=False)
-        k_d, k_f, rss = solve_colours(signal, diffuse_basis, t_io * lobe, energy)
-        trial = dict(azimuth=azimuth, elevation=elevation, log_beta=np.log(beta), k_d=k_d, k_f=k_f, rss=rss,
-                     steps=steps, lobe=lobe, psi_h=psi_h)
-        if best is None:
-            best = trial
-        else:
-            better = rss < best["rss"]
-            best = {key: np.where(better.reshape((-1,) + (1,) * (val.ndim - 1)), val, best[key]) for key, val in trial.items()}
+        # Beyond the thesis: steep fibers show the ring only a lobe's tail, from which the
+        # IRLS extrapolates the elevation poorly; a few fixed elevations compete with it.
+        starts = [elevation] + [np.full_like(elevation, math.radians(e)) for e in options.elevation_starts_deg]
+        for start in starts:
+            lobe, _, psi_h = lobe_and_gradient(s_in, s_out, azimuth, start, np.log(beta), gradient=False)
+            k_d, k_f, rss = solve_colours(signal, diffuse_basis, t_io * lobe, energy)
+            trial = dict(azimuth=azimuth, elevation=start, log_beta=np.log(beta), k_d=k_d, k_f=k_f, rss=rss,
+                         steps=steps, lobe=lobe, psi_h=psi_h)
+            if best is None:
+                best = trial
+            else:
+                better = rss < best["rss"]
+                best = {key: np.where(better.reshape((-1,) + (1,) * (val.ndim - 1)), val, best[key])
+                        for key, val in trial.items()}
 
     params = np.stack([best["azimuth"], best["elevation"], best["log_beta"]], -1).astype(np.float64)
     k_d, k_f, rss, lobe, psi_h = best["k_d"], best["k_f"], best["rss"], best["lobe"], best["psi_h"]
@@ -582,7 +594,7 @@ def band_geometry(capture, row_begin, row_end, dtype=np.float32):
     return OrbitGeometry(wi, wo), scale
 
 
-def _prepare_rings(capture):
+def prepare_rings(capture):
     rings = []
     for indices, azimuths in ring_groups(capture):
         if len(indices) < 6:
@@ -603,7 +615,7 @@ def fit_capture(capture_dir, maps_dir=None, options=None, progress=null_progress
     options = options or FitOptions()
     start = time.perf_counter()
     capture = capture_dir if isinstance(capture_dir, formats.Capture) else formats.load_capture(capture_dir)
-    rings = _prepare_rings(capture)
+    rings = prepare_rings(capture)
     out, stats = fit_rows(capture, 0, capture.height, options, progress, rings)
     stats["timings"]["total_s"] = time.perf_counter() - start
     return finish_fit(capture, out, stats, options, len(rings), maps_dir)
@@ -623,7 +635,7 @@ def fit_rows(capture, row_begin, row_end, options=None, progress=null_progress, 
     """
     options = options or FitOptions()
     capture = capture if isinstance(capture, formats.Capture) else formats.load_capture(capture)
-    rings = rings or _prepare_rings(capture)
+    rings = rings or prepare_rings(capture)
     timings = {"read_s": 0.0, "fit_s": 0.0}
     width, n = capture.width, len(capture.lights)
     rows_per_band = band_rows(capture, options)
@@ -744,34 +756,60 @@ def _box_sum(values, radius):
     return along(along(values, 0), 1)
 
 
-def fill_unobserved(fiber_direction, highlight_width, observed, max_radius=256):
+def _block_sum(values, stride):
+    """Sums over stride x stride blocks (edges padded with zeros): (H, W) -> (ceil(H/s), ceil(W/s))."""
+    if stride == 1:
+        return values
+    h, w = values.shape
+    padded = np.zeros((-(-h // stride) * stride, -(-w // stride) * stride), values.dtype)
+    padded[:h, :w] = values
+    return padded.reshape(padded.shape[0] // stride, stride, padded.shape[1] // stride, stride).sum(axis=(1, 3))
+
+
+def fill_unobserved(fiber_direction, highlight_width, observed, max_radius=256, work_pixels=1 << 20):
     """Give pixels where the fiber is unobservable (matte wood: no highlight, so any
     axis and width fit) the axis and width of their observed neighbours, in place.
 
     fiber_direction: (H, W, 3); highlight_width: (H, W); observed: (H, W) bool.
     Axes are averaged as u u^T (sign-free), widths in log space, over growing
-    windows until every pixel has observed neighbours. Rendering is unchanged
-    (their fiber colour is ~0); the maps stay smooth for artists who add a sheen.
+    windows until every pixel has observed neighbours. Large images are worked
+    on blocks of s x s pixels (s chosen so at most ``work_pixels`` blocks), so
+    the memory stays that of a megapixel. Rendering is unchanged (their fiber
+    colour is ~0); the maps stay smooth for artists who add a sheen.
     """
     missing = ~observed
     if not missing.any() or not observed.any():
         return
-    weight = observed.astype(np.float64)
-    u = fiber_direction.astype(np.float64)
-    tensor = (u[..., :, None] * u[..., None, :]).reshape(u.shape[:2] + (9,)) * weight[..., None]
-    log_width = np.log(highlight_width.astype(np.float64)) * weight
-    todo = missing.copy()
-    radius = 2
+    height, width = observed.shape
+    stride = max(1, math.ceil(math.sqrt(height * width / work_pixels)))
+    weight = _block_sum(observed.astype(np.float32), stride)
+    pairs = [(0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)]      # the symmetric u u^T
+    features = []
+    for i, j in pairs:
+        component = fiber_direction[..., i].astype(np.float32) * fiber_direction[..., j]
+        features.append(_block_sum(np.where(observed, component, 0.0).astype(np.float32), stride))
+    log_width = np.log(highlight_width.astype(np.float32))
+    features.append(_block_sum(np.where(observed, log_width, 0.0).astype(np.float32), stride))
+    features = np.stack(features, axis=-1)                        # (h, w, 7) block sums
+    # Blocks with observed pixels keep their own mean; the others grow a window.
+    filled = np.where(weight[..., None] > 0, features / np.maximum(weight, 1e-30)[..., None], 0.0)
+    todo = weight == 0
+    radius = 1
     while todo.any() and radius <= max_radius:
         count = _box_sum(weight, radius)
         ready = todo & (count > 0)
         if ready.any():
-            t = _box_sum(tensor, radius)[ready].reshape(-1, 3, 3)
-            axis = np.linalg.eigh(t)[1][..., -1]
-            fiber_direction[ready] = model.canonical_axis(axis).astype(fiber_direction.dtype)
-            highlight_width[ready] = np.exp(_box_sum(log_width, radius)[ready] / count[ready])
+            filled[ready] = _box_sum(features, radius)[ready] / count[ready][:, None]
             todo &= ~ready
         radius *= 2
+    rows, cols = np.nonzero(missing)
+    block = filled[rows // stride, cols // stride]               # (m, 7)
+    t = np.empty((block.shape[0], 3, 3), np.float64)
+    for k, (i, j) in enumerate(pairs):
+        t[:, i, j] = t[:, j, i] = block[:, k]
+    axis = np.linalg.eigh(t)[1][..., -1]
+    fiber_direction[rows, cols] = model.canonical_axis(axis).astype(fiber_direction.dtype)
+    highlight_width[rows, cols] = np.exp(block[:, 6]).astype(highlight_width.dtype)
 
 
 def _subtract_coat(signal, geom, ior, options, width, stride=8):

@@ -23,7 +23,7 @@ PRESETS = ("oak", "walnut", "maple", "mahogany", "tilted")
 NOISES = (0.0, 0.01, 0.02, 0.05)
 HIST_EDGES = np.concatenate([[0.0], np.geomspace(1e-4, 1.0, 81)])   # re-render error buckets (Fig. 4.17)
 THESIS_IMAGE = (4752, 3158)                     # thesis Fig. 4.11 camera frame
-THESIS_OPTIONS = dict(refine_iterations=0, axis_candidates=1, threads=1)
+THESIS_OPTIONS = dict(refine_iterations=0, axis_candidates=1, elevation_starts_deg=(), threads=1)  # fit.thesis_options
 OURS_OPTIONS = dict(threads=1)
 HALF_RGB_BYTES = 6                              # one half-float RGB pixel
 

@@ -83,7 +83,7 @@ def test_tilted_fibers(tmp_path):
 
 def test_refinement_beats_the_thesis_method(tmp_path):
     truth = simulate_capture(tmp_path / "cap", "tilted", size=32, noise=0.02)
-    thesis = errors(run_fit(tmp_path / "cap", refine_iterations=0)[0], truth)
+    thesis = errors(fit.fit_capture(tmp_path / "cap", None, fit.thesis_options())[0], truth)
     refined = errors(run_fit(tmp_path / "cap")[0], truth)
     assert refined["fiber_median"] < thesis["fiber_median"]
     assert refined["diffuse_median"] < thesis["diffuse_median"]

@@ -34,7 +34,7 @@ CASES = {
     "maple, curly figure": ("maple", {}, 1e-5, "all"),
     "mahogany, ribbon figure": ("mahogany", {}, 1e-5, "all"),
 }
-METHODS = {"thesis": fit.FitOptions(refine_iterations=0, axis_candidates=1), "thesis+LM": fit.FitOptions()}
+METHODS = {"thesis": fit.thesis_options(), "thesis+LM": fit.FitOptions()}
 
 
 def run(size, noise, seed, workdir):

@@ -39,8 +39,7 @@ if {step!r} == "simulate":
     simulate.simulate(maps, the_rig, simulate.Noise(relative=0.02), {capture!r}, photography=photo)
     extra = {{}}
 else:
-    options = fit.FitOptions(refine_iterations=0 if {fast} else 8, axis_candidates=1 if {fast} else 2,
-                             fill_matte={fill})
+    options = fit.thesis_options(fill_matte={fill}) if {fast} else fit.FitOptions(fill_matte={fill})
     _, report = fit.fit_capture({capture!r}, None, options)
     extra = {{"pixels_per_second": report["pixels_per_second"], "read_s": report["timings"]["read_s"]}}
 print(json.dumps({{"step": {step!r}, "seconds": round(time.perf_counter() - start, 1),

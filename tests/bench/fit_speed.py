@@ -48,7 +48,7 @@ FIT = PEAK + """
 import sys, time, json
 sys.path.insert(0, {root!r})
 from fitter import fit
-options = fit.FitOptions(refine_iterations={iterations}, axis_candidates={candidates})
+options = fit.thesis_options() if {fast} else fit.FitOptions()
 start = time.perf_counter()
 maps, report = fit.fit_capture({capture!r}, {output!r}, options)
 seconds = time.perf_counter() - start
@@ -85,9 +85,9 @@ def main():
         decode = run_child(DECODE.format(root=str(ROOT), capture=capture))
         row = {"size": size, "lights": args.lights, "pixels": size * size, "decode_s": round(decode["seconds"], 2),
                "decode_peak_rss_mb": round(decode["peak_rss_mb"])}
-        for name, iterations, candidates in (("fast", 0, 1), ("full", 8, 2)):
+        for name, fast in (("fast", True), ("full", False)):
             result = run_child(FIT.format(root=str(ROOT), capture=capture, output=output,
-                                          iterations=iterations, candidates=candidates))
+                                          fast=fast))
             row[f"{name}_s"] = round(result["seconds"], 2)
             row[f"{name}_px_per_s"] = round(size * size / result["seconds"])
             row[f"{name}_over_decode"] = round(result["seconds"] / decode["seconds"], 2)

@@ -766,7 +766,7 @@ def _block_sum(values, stride):
     return padded.reshape(padded.shape[0] // stride, stride, padded.shape[1] // stride, stride).sum(axis=(1, 3))
 
 
-def fill_unobserved(fiber_direction, highlight_width, observed, max_radius=256, work_pixels=1 << 20):
+def fill_unobserved(fiber_direction, highlight_width, observed, max_radius=256, work_pixels=1 << 18):
     """Give pixels where the fiber is unobservable (matte wood: no highlight, so any
     axis and width fit) the axis and width of their observed neighbours, in place.
 
@@ -774,7 +774,7 @@ def fill_unobserved(fiber_direction, highlight_width, observed, max_radius=256, 
     Axes are averaged as u u^T (sign-free), widths in log space, over growing
     windows until every pixel has observed neighbours. Large images are worked
     on blocks of s x s pixels (s chosen so at most ``work_pixels`` blocks), so
-    the memory stays that of a megapixel. Rendering is unchanged (their fiber
+    the memory and time stay those of a quarter megapixel. Rendering is unchanged (their fiber
     colour is ~0); the maps stay smooth for artists who add a sheen.
     """
     missing = ~observed

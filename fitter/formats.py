@@ -125,6 +125,8 @@ def write_image(path, pixels, channel_names=None, dtype="half"):
     integer = "uint16" if (dtype == "uint16" or pixels.dtype == np.uint16) and not is_exr else "uint8"
     spec = oiio.ImageSpec(width, height, nchannels, dtype if is_exr else integer)
     spec.channelnames = tuple(channel_names)
+    if path.suffix.lower() == ".png":
+        spec.attribute("png:compressionLevel", 3)   # previews: fast zlib, files a little larger
     if is_exr:
         spec.attribute("compression", "zip")
         data = np.ascontiguousarray(pixels, dtype=np.float32)

@@ -9,13 +9,27 @@ import numpy as np
 from . import formats
 
 
-def linear_to_srgb8(rgb, exposure=1.0):
-    """Linear RGB -> 8-bit sRGB with a soft shoulder (values above 1 roll off)."""
-    x = np.maximum(np.asarray(rgb, dtype=np.float64) * exposure, 0.0)
-    x = x / (1.0 + 0.15 * np.maximum(x - 0.8, 0.0))   # gentle shoulder above 0.8
-    x = np.clip(x, 0.0, 1.0)
+_SRGB_STEPS = 4096
+
+
+def _srgb_table():
+    x = np.linspace(0.0, 1.0, _SRGB_STEPS)
     srgb = np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055)
     return np.round(srgb * 255).astype(np.uint8)
+
+
+_SRGB_TABLE = _srgb_table()
+
+
+def linear_to_srgb8(rgb, exposure=1.0):
+    """Linear RGB -> 8-bit sRGB with a soft shoulder (values above 0.8 roll off).
+
+    The sRGB curve is looked up in a 4096-step table (finer than 8-bit output needs).
+    """
+    x = np.maximum(np.asarray(rgb, dtype=np.float32) * np.float32(exposure), 0.0)
+    x = x / (1.0 + 0.15 * np.maximum(x - 0.8, 0.0))   # gentle shoulder above 0.8
+    index = (np.clip(x, 0.0, 1.0) * (_SRGB_STEPS - 1) + 0.5).astype(np.int32)
+    return _SRGB_TABLE[index]
 
 
 def auto_exposure(rgb, key=0.8, percentile=99.5):
@@ -32,13 +46,21 @@ def hsv_to_rgb(h, s, v):
     return np.choose(i[..., None], choices)
 
 
+_WHEEL_STEPS = 1024
+_WHEEL = None
+
+
 def fiber_wheel(fiber_direction):
     """Axis azimuth (mod 180 degrees) as hue, elevation as darkening: (..., 3) in [0, 1]."""
-    u = np.asarray(fiber_direction, dtype=np.float64)
+    global _WHEEL
+    if _WHEEL is None:
+        hue = np.arange(_WHEEL_STEPS) / _WHEEL_STEPS
+        _WHEEL = hsv_to_rgb(hue, np.full_like(hue, 0.85), np.ones_like(hue)).astype(np.float32)
+    u = np.asarray(fiber_direction, dtype=np.float32)
     hue = (np.arctan2(u[..., 1], u[..., 0]) % np.pi) / np.pi
     elevation = np.arcsin(np.clip(np.abs(u[..., 2]), 0, 1))
     value = 1.0 - 0.7 * np.clip(elevation / np.radians(45), 0, 1)
-    return hsv_to_rgb(hue, np.full_like(hue, 0.85), value)
+    return _WHEEL[(hue * _WHEEL_STEPS).astype(np.int32) % _WHEEL_STEPS] * value[..., None]
 
 
 def false_colour(values, lo, hi):

@@ -35,7 +35,7 @@ class FitOptions:
     azimuth_samples: int = 0          # fold axes over 180 degrees (0: twice the ring's lights)
     axis_penalty: float = 0.5         # weight of the high-intensity penalty on fold axes
     axis_candidates: int = 2          # 2: also try the axis 90 degrees away, keep the better fit
-    elevation_starts_deg: tuple = (-36.0, -24.0, -12.0, 12.0, 24.0, 36.0)  # compete with the IRLS elevation
+    elevation_starts_deg: tuple = (-45.0, -30.0, -15.0, 15.0, 30.0, 45.0)  # compete with the IRLS elevation
     chunk_pixels: int = 8192          # pixels per row band (memory bound; small bands stay in cache)
     threads: int = 0                  # threads fitting bands (0: up to 2, one per core)
     fill_matte: bool = True           # give matte pixels the axis and width of their fibrous neighbours
@@ -432,12 +432,17 @@ def fit_band(signal, geom, ior, rings, options):
     candidates = [best_axis, best_axis + np.pi / 2][:options.axis_candidates]
 
     # Thesis lines 12-16 per candidate: project, IRLS, elevation, colours; keep the better fit.
-    k = max(1, int(round(options.baseline_percentile / 100 * (grey.shape[1] - 1))))
-    baseline = np.partition(grey, k, axis=-1)[:, k:k + 1]
-    y = grey - baseline
-    sx = s_in[..., 0] + s_out[:, None, 0]
-    sy = s_in[..., 1] + s_out[:, None, 1]
-    q = np.broadcast_to(s_in[..., 2] + s_out[:, None, 2], grey.shape).mean(axis=-1)
+    # The 1D Gaussian profile is that of one orbit (one incidence): with several
+    # rings the IRLS takes the ring of most lights; every light enters the fits.
+    orbit = max(rings, key=lambda ring: len(ring[0]))[0]
+    orbit_grey = grey[:, orbit]
+    k = max(1, int(round(options.baseline_percentile / 100 * (orbit_grey.shape[1] - 1))))
+    baseline = np.partition(orbit_grey, k, axis=-1)[:, k:k + 1]
+    y = orbit_grey - baseline
+    s_orbit = s_in[:, orbit]
+    sx = s_orbit[..., 0] + s_out[:, None, 0]
+    sy = s_orbit[..., 1] + s_out[:, None, 1]
+    q = np.broadcast_to(s_orbit[..., 2] + s_out[:, None, 2], y.shape).mean(axis=-1)
     best = None
     for azimuth in candidates:
         x = sx * np.cos(azimuth).astype(np.float32)[:, None] + sy * np.sin(azimuth).astype(np.float32)[:, None]

@@ -178,6 +178,8 @@ def blackbox_fit(signal, wi, wo, ior, starts=None, max_nfev=400):
            "fiber_direction": np.zeros((pixels, 3), np.float32), "highlight_width": np.zeros(pixels, np.float32),
            "nfev": np.zeros(pixels, np.int32)}
     start_time = time.perf_counter()
+    # A loop over pixels on purpose: this is the general-purpose per-pixel optimiser
+    # of issue 7 (the accuracy ceiling to compare against), run on a subsample.
     for p in range(pixels):
         w_i, w_o = wi[p if wi.shape[0] > 1 else 0], wo[p if wo.shape[0] > 1 else 0]
         y = signal[p]

@@ -140,6 +140,8 @@ class RingTransform:
         self.weight[0] = 1.0
         if n % 2 == 0:
             self.weight[-1] = 1.0
+        even = np.where(self.freq % 2 == 0, 2.0, 0.0)
+        self.even_twice = np.concatenate([even, even]).astype(np.float32)   # [Re, Im] layout
         self._inverse = {}
 
     def inverse(self, positions):
@@ -180,7 +182,10 @@ def _complex_product(x, y):
 def _gather_or_resample(grey, indices, matrix):
     """The ring's grey signal on its even grid: (P, N). A permutation is a gather."""
     if np.all((matrix == 0) | (matrix == 1)) and np.all(matrix.sum(axis=1) == 1) and matrix.shape[0] == matrix.shape[1]:
-        return grey[:, indices[np.argmax(matrix, axis=1)]]
+        order = indices[np.argmax(matrix, axis=1)]
+        if np.array_equal(order, np.arange(grey.shape[1])):
+            return grey                      # the usual case: one even ring in capture order
+        return grey[:, order]
     return grey[:, indices] @ matrix.T.astype(grey.dtype)
 
 
@@ -219,10 +224,9 @@ def symmetry_axis(grey, rings, samples=0, penalty=0.5, newton_steps=2):
         score = np.maximum(dft.evaluate(fold_hat, positions), 0) / overlap
         # Thesis: penalise axes through high intensity (a planar fiber's two peaks
         # give a second symmetry axis 90 degrees away, through both peaks).
-        z_hat = a_hat if count == n else dft.spectrum(z)
-        line = np.concatenate([axes, axes + np.pi])
-        z_line = dft.evaluate(z_hat, (line - g0) * n / (2 * np.pi))
-        on_axis = z_line[:, :samples] + z_line[:, samples:]
+        # z(phi) + z(phi + pi) keeps only the even frequencies of z, doubled.
+        z_hat = (a_hat if count == n else dft.spectrum(z)) * dft.even_twice
+        on_axis = dft.evaluate(z_hat, (axes - g0) * n / (2 * np.pi))
         lo, hi = z.min(axis=-1, keepdims=True), z.max(axis=-1, keepdims=True)
         weight = 1.0 + penalty * np.clip((on_axis - 2 * lo) / np.maximum(2 * (hi - lo), 1e-12), 0, 1)
         total += (score + 0.02) * weight
@@ -591,11 +595,16 @@ def band_geometry(capture, row_begin, row_end, dtype=np.float32):
         return OrbitGeometry(np.stack(wi, 1).astype(dtype), wo), np.stack(scale, 1).astype(dtype)
     lights = np.stack([light.position_m for light in capture.lights]).astype(dtype)          # (n, 3)
     intensity = np.stack([light.intensity for light in capture.lights]).astype(dtype)        # (n, 3)
-    offset = lights[None, :, :] - positions[:, None, :]                                      # (P, n, 3)
-    dist2 = np.einsum("pnc,pnc->pn", offset, offset)
-    inv = 1.0 / np.sqrt(dist2)
-    wi = offset * inv[..., None]
-    scale = intensity[None] * (wi[..., 2] / dist2)[..., None]
+    # Pixels lie in z = 0 (SPEC section 1), so the offset's z is the light's height.
+    dx = lights[None, :, 0] - positions[:, 0:1]
+    dy = lights[None, :, 1] - positions[:, 1:2]
+    dz = np.broadcast_to(lights[None, :, 2], dx.shape)
+    inv = 1.0 / np.sqrt(dx * dx + dy * dy + dz * dz)
+    wi = np.empty(dx.shape + (3,), dtype)
+    np.multiply(dx, inv, out=wi[..., 0])
+    np.multiply(dy, inv, out=wi[..., 1])
+    np.multiply(dz, inv, out=wi[..., 2])
+    scale = intensity[None] * (dz * inv * inv * inv)[..., None]                         # I cos / d^2
     return OrbitGeometry(wi, wo), scale
 
 

@@ -82,12 +82,15 @@ def main():
     for size in args.size:
         capture = str(ensure_capture(size, args.lights))
         output = str(ROOT / "out" / "bench" / f"speed_{size}_maps")
-        decode = run_child(DECODE.format(root=str(ROOT), capture=capture))
+        # The best of several runs: this machine is shared, and the minimum is the run
+        # least disturbed by other work (decode three times, --fast twice, refined once).
+        decode = min((run_child(DECODE.format(root=str(ROOT), capture=capture)) for _ in range(3)),
+                     key=lambda r: r["seconds"])
         row = {"size": size, "lights": args.lights, "pixels": size * size, "decode_s": round(decode["seconds"], 2),
                "decode_peak_rss_mb": round(decode["peak_rss_mb"])}
         for name, fast in (("fast", True), ("full", False)):
-            result = run_child(FIT.format(root=str(ROOT), capture=capture, output=output,
-                                          fast=fast))
+            result = min((run_child(FIT.format(root=str(ROOT), capture=capture, output=output, fast=fast))
+                          for _ in range(2 if fast else 1)), key=lambda r: r["seconds"])
             row[f"{name}_s"] = round(result["seconds"], 2)
             row[f"{name}_px_per_s"] = round(size * size / result["seconds"])
             row[f"{name}_over_decode"] = round(result["seconds"] / decode["seconds"], 2)

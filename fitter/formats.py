@@ -520,14 +520,6 @@ class WoodMaps:
     def width(self):
         return self.diffuse.shape[1]
 
-    def crop(self, rows, cols):
-        """A sub-rectangle (slices) of every map."""
-        return dataclasses.replace(
-            self, diffuse=self.diffuse[rows, cols], fiber_color=self.fiber_color[rows, cols],
-            fiber_direction=self.fiber_direction[rows, cols],
-            highlight_width=self.highlight_width[rows, cols],
-            extra={k: v[rows, cols] for k, v in self.extra.items()})
-
 
 def write_maps(maps, folder, previews=True, extra_files=None):
     """Write a maps folder atomically. extra_files: name -> callable(staging_folder)."""

@@ -148,7 +148,6 @@ class _Builder:
     def add(self, a, b): return self.math("ADD", a, b)
     def sub(self, a, b): return self.math("SUBTRACT", a, b)
     def mul(self, a, b): return self.math("MULTIPLY", a, b)
-    def div(self, a, b): return self.math("DIVIDE", a, b)
     def clamp(self, x, lo, hi): return self.math("MINIMUM", self.math("MAXIMUM", x, lo), hi)
     def dot(self, a, b): return self.vmath("DOT_PRODUCT", a, b, output=1)
     def scale(self, v, s):

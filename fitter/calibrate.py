@@ -77,10 +77,12 @@ class BandSource:
         return value
 
     def read(self, row_begin, row_end, out=None):
-        """(rows, width, n, 3) float32 of every light."""
+        """(rows, width, n, 3) float32 of every light (a view of colour planes, see below)."""
         width = self.capture.width
         if out is None:
-            out = np.empty((row_end - row_begin, width, len(self.samples), 3), np.float32)
+            # Stored as three colour planes (each light's channel c at [..., c] is one
+            # contiguous (rows, width, n) block): the fitter works per channel.
+            out = np.empty((3, row_end - row_begin, width, len(self.samples)), np.float32).transpose(1, 2, 3, 0)
         if self.plain:
             for index, reader in enumerate(self.samples):
                 out[:, :, index, :] = reader.read_rows(row_begin, row_end)

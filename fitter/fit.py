@@ -66,7 +66,9 @@ class OrbitGeometry:
 
     def transmittance(self, ior):
         """T(wi) T(wo): (P or 1, n)."""
-        return model.transmittance(self.wi, ior) * model.transmittance(self.wo, ior)[:, None]
+        t = model.transmittance(self.wi, ior)
+        t *= model.transmittance(self.wo, ior)[:, None]
+        return t
 
 
 def ring_groups(capture, tolerance_deg=2.0):
@@ -115,9 +117,11 @@ def resample_ring(azimuths):
         j1 = (j + 1) % len(az)
         span = rel_ext[j + 1] - rel_ext[j]
         t = 0.0 if span <= 0 else (theta - rel_ext[j]) / span
+        on_light = t < 1e-6 or t > 1 - 1e-6
+        if on_light:
+            t = float(round(t))           # exactly on a light: a pure gather (see _gather_or_resample)
         matrix[k, order[j]] += 1 - t
         matrix[k, order[j1]] += t
-        on_light = t < 1e-6 or t > 1 - 1e-6
         mask[k] = 1.0 if span <= 1.6 * spacing or on_light else 0.0
     return matrix, mask, g0
 
@@ -159,16 +163,24 @@ class RingTransform:
     def evaluate(self, spectrum, positions):
         return spectrum @ self.inverse(positions)
 
-    def derivatives(self, spectrum, s):
-        """d/ds and d^2/ds^2 of the sequence at per-pixel positions s (P,)."""
+    def slope_terms(self, spectrum):
+        """Per-pixel coefficients (P, 4F) for :meth:`derivatives` of a spectrum (P, 2F)."""
+        f = len(self.freq)
+        omega = 2 * np.pi * self.freq / self.n
+        scale = (self.weight / self.n * omega).astype(np.float32)
+        re, im = spectrum[:, :f] * scale, spectrum[:, f:] * scale
+        return np.concatenate([re, im, re * omega.astype(np.float32), im * omega.astype(np.float32)], axis=-1)
+
+    def derivatives(self, terms, s):
+        """d/ds and d^2/ds^2 of the sequence at per-pixel positions s (P,), given its
+        :meth:`slope_terms`. The sequence is sum re cos(w s) - im sin(w s)."""
         f = len(self.freq)
         omega = (2 * np.pi * self.freq / self.n).astype(np.float32)
         angle = omega[None, :] * s.astype(np.float32)[:, None]
         cos, sin = np.cos(angle), np.sin(angle)
-        re, im = spectrum[:, :f] * (self.weight / self.n), spectrum[:, f:] * (self.weight / self.n)
-        # value = sum re cos - im sin
-        first = np.sum((-re * sin - im * cos) * omega, axis=-1)
-        second = np.sum((-re * cos + im * sin) * omega * omega, axis=-1)
+        re, im, re2, im2 = terms[:, :f], terms[:, f:2 * f], terms[:, 2 * f:3 * f], terms[:, 3 * f:]
+        first = -(np.einsum("pf,pf->p", re, sin) + np.einsum("pf,pf->p", im, cos))
+        second = np.einsum("pf,pf->p", im2, sin) - np.einsum("pf,pf->p", re2, cos)
         return first.astype(np.float64), second.astype(np.float64)
 
 
@@ -205,12 +217,13 @@ def symmetry_axis(grey, rings, samples=0, penalty=0.5, newton_steps=2):
     """
     samples = samples or 2 * max(len(r[2]) for r in rings)
     axes = np.arange(samples) * (np.pi / samples)
-    total = np.zeros((grey.shape[0], samples), np.float32)
+    total = None
     series = []
     for indices, matrix, mask, g0, dft in rings:
         n = len(mask)
+        full = bool(np.all(mask == 1))
         z = _gather_or_resample(grey, indices, matrix)                       # (P, N)
-        mz = z * mask.astype(np.float32)
+        mz = z if full else z * mask.astype(np.float32)
         a_hat = dft.spectrum(mz)
         b_hat = dft.spectrum(mz * z)
         m_hat = dft.spectrum(mask[None].astype(np.float32))
@@ -218,19 +231,36 @@ def symmetry_axis(grey, rings, samples=0, penalty=0.5, newton_steps=2):
         mean = a_hat[:, :1] / count
         energy = b_hat[:, :1] / count
         variance = np.maximum(energy - mean ** 2, 1e-12 + 1e-6 * energy)
-        fold_hat = (2 * _complex_product(b_hat, m_hat) - 2 * _complex_product(a_hat, a_hat)) / variance
         positions = (axes - g0) * n / np.pi          # axis phi sits at grid position (phi - g0) n / pi
         overlap = np.maximum(dft.evaluate(_complex_product(m_hat, m_hat), positions), 0.5)
-        score = np.maximum(dft.evaluate(fold_hat, positions), 0) / overlap
+        if full:
+            # m = 1: m_hat is N at frequency 0 only, so 2 (z^2 * m) is the constant
+            # 2 N sum z^2 (a DC term), and the overlap is N everywhere.
+            fold_hat = _complex_product(a_hat, a_hat)
+            fold_hat *= -2.0
+            fold_hat[:, :1] += (2.0 * n) * b_hat[:, :1]
+            fold_hat /= variance
+            score = dft.evaluate(fold_hat / float(overlap.flat[0]), positions)
+        else:
+            fold_hat = (2 * _complex_product(b_hat, m_hat) - 2 * _complex_product(a_hat, a_hat)) / variance
+            score = dft.evaluate(fold_hat, positions) / overlap
+        np.maximum(score, 0.0, out=score)
+        score += 0.02
         # Thesis: penalise axes through high intensity (a planar fiber's two peaks
         # give a second symmetry axis 90 degrees away, through both peaks).
-        # z(phi) + z(phi + pi) keeps only the even frequencies of z, doubled.
+        # z(phi) + z(phi + pi) keeps only the even frequencies of z, doubled; its
+        # spectrum is shifted and scaled first so that it reads (value - 2 lo) / (2 (hi - lo)).
         z_hat = (a_hat if count == n else dft.spectrum(z)) * dft.even_twice
-        on_axis = dft.evaluate(z_hat, (axes - g0) * n / (2 * np.pi))
         lo, hi = z.min(axis=-1, keepdims=True), z.max(axis=-1, keepdims=True)
-        weight = 1.0 + penalty * np.clip((on_axis - 2 * lo) / np.maximum(2 * (hi - lo), 1e-12), 0, 1)
-        total += (score + 0.02) * weight
-        series.append((fold_hat / float(np.mean(overlap)), g0, n, dft))
+        z_hat[:, :1] -= (2.0 * n) * lo
+        z_hat /= np.maximum(2 * (hi - lo), 1e-12)
+        weight = dft.evaluate(z_hat, (axes - g0) * n / (2 * np.pi))
+        np.minimum(np.maximum(weight, 0.0, out=weight), 1.0, out=weight)
+        weight *= penalty
+        weight += 1.0
+        score *= weight
+        total = score if total is None else total + score
+        series.append((dft.slope_terms(fold_hat / float(np.mean(overlap))), g0, n, dft))
     rows = np.arange(grey.shape[0])
     pick = np.argmin(total, axis=-1)
     s0, s1, s2 = total[rows, (pick - 1) % samples], total[rows, pick], total[rows, (pick + 1) % samples]
@@ -242,8 +272,8 @@ def symmetry_axis(grey, rings, samples=0, penalty=0.5, newton_steps=2):
     for _ in range(newton_steps):
         first = np.zeros_like(azimuth)
         second = np.zeros_like(azimuth)
-        for spectrum, g0, n, dft in series:
-            d1, d2 = dft.derivatives(spectrum, (azimuth - g0) * n / np.pi)
+        for terms, g0, n, dft in series:
+            d1, d2 = dft.derivatives(terms, (azimuth - g0) * n / np.pi)
             first += d1 * (n / np.pi)
             second += d2 * (n / np.pi) ** 2
         move = np.where(second > 0, -first / np.where(second > 0, second, 1.0), 0.0)
@@ -252,6 +282,42 @@ def symmetry_axis(grey, rings, samples=0, penalty=0.5, newton_steps=2):
 
 
 # --------------------------------------------------------------------------- IRLS Gaussian (Guo 2011)
+
+def top_indices(y, keep):
+    """Column indices (P, keep) of the ``keep`` largest values of each row of y (P, n),
+    in increasing order of value, the largest last.
+
+    float32 rows are ranked by one vectorised sort of their bit patterns with
+    each column's index in the lowest mantissa bits (much faster than
+    argpartition; values closer than 2^-16 relative may swap, which no fit
+    notices). Negative values rank below positive ones, in no fixed order.
+    """
+    n = y.shape[1]
+    bits = max(1, (n - 1).bit_length())
+    if y.dtype != np.float32 or bits > 12:
+        top = np.argpartition(y, n - keep, axis=-1)[:, n - keep:]
+        return np.take_along_axis(top, np.argsort(np.take_along_axis(y, top, axis=-1), axis=-1), axis=-1)
+    low = (1 << bits) - 1
+    key = np.ascontiguousarray(y).view(np.int32) & np.int32(~low)
+    key |= np.arange(n, dtype=np.int32)
+    key.sort(axis=-1)
+    return key[:, n - keep:] & np.int32(low)
+
+
+def _solve_normal(s, t, ridge):
+    """Solve the 3 x 3 moment systems [[s0 s1 s2] [s1 s2 s3] [s2 s3 s4]] (a b c)^T = t
+    by cofactors (vectorised over pixels), with ``ridge`` added to the diagonal."""
+    s0, s1, s2, s3, s4 = s[0] + ridge, s[1], s[2], s[3], s[4] + ridge
+    s2d = s2 + ridge
+    c00, c01, c02 = s2d * s4 - s3 * s3, s2 * s3 - s1 * s4, s1 * s3 - s2d * s2
+    c11, c12, c22 = s0 * s4 - s2 * s2, s1 * s2 - s0 * s3, s0 * s2d - s1 * s1
+    det = s0 * c00 + s1 * c01 + s2 * c02
+    det = np.where(det != 0, det, 1e-300)
+    a = (c00 * t[0] + c01 * t[1] + c02 * t[2]) / det
+    b = (c01 * t[0] + c11 * t[1] + c12 * t[2]) / det
+    c = (c02 * t[0] + c12 * t[1] + c22 * t[2]) / det
+    return a, b, c
+
 
 @np.errstate(over="ignore", invalid="ignore", divide="ignore")
 def irls_gaussian(x, y, iterations=10, tolerance=0.01, kappa=-1e-3, keep=40):
@@ -264,50 +330,77 @@ def irls_gaussian(x, y, iterations=10, tolerance=0.01, kappa=-1e-3, keep=40):
     x, y: (P, n) (y already baseline-subtracted; values <= 0 carry no weight).
     Only the ``keep`` brightest samples of each pixel enter the sums: with
     weights y^2 the others weigh nothing (a 1e-2 smaller value weighs 1e-4).
-    Returns mu, sigma, amplitude (P,) and the number of steps taken (P,).
+    The parabola is fitted in x - x_peak (x at the brightest sample), which
+    keeps the float32 moments well conditioned; the pixels still iterating are
+    compacted as others finish. Returns mu, sigma, amplitude (P,) and the
+    number of steps taken (P,).
     """
-    pixels = x.shape[0]
-    if keep and x.shape[1] > keep:
-        top = np.argpartition(-y, keep - 1, axis=-1)[:, :keep]
-        x = np.take_along_axis(x, top, axis=-1)
-        y = np.take_along_axis(y, top, axis=-1)
+    pixels, n = x.shape
+    if keep and n > keep:
+        top = top_indices(y, keep)
+        flat = (top + (np.arange(pixels) * n)[:, None]).reshape(-1)
+        x = x.reshape(-1)[flat].reshape(pixels, keep)
+        y = y.reshape(-1)[flat].reshape(pixels, keep)
+        centre = x[:, -1].copy()
+    else:
+        centre = np.take_along_axis(x, np.argmax(y, axis=-1)[:, None], axis=-1)[:, 0]
+    centre = centre.astype(np.float64)
+    x = (x - centre[:, None]).astype(np.float32)
+    y = y.astype(np.float32)
     positive = y > 1e-6 * np.maximum(y.max(axis=-1, keepdims=True), 1e-30)
-    y = np.where(positive, y, 0.0).astype(x.dtype)
+    y = np.where(positive, y, 0.0).astype(np.float32)
     log_y = np.log(np.where(positive, y, 1.0))
+    x2 = x * x
+    powers = [x, x2, x2 * x, x2 * x2]
+    y_norm = np.sqrt(np.einsum("pk,pk->p", y, y).astype(np.float64)) + 1e-30
     weight = y * y
     coef = np.zeros((pixels, 3))
     steps = np.zeros(pixels, np.int32)
-    active = np.arange(pixels)
-    y_norm = np.sqrt(np.sum(y * y, axis=-1, dtype=np.float64)) + 1e-30
+    index = np.arange(pixels)                    # the pixels of the working arrays
+    previous = coef
     for _ in range(iterations):
-        xa, wa, la = x[active], weight[active], log_y[active]
-        x2 = xa * xa
-        wx, wx2 = wa * xa, wa * x2
-        s = [np.sum(v, axis=-1, dtype=np.float64) for v in (wa, wx, wx2, wx2 * xa, wx2 * x2)]
-        t = [np.sum(v * la, axis=-1, dtype=np.float64) for v in (wa, wx, wx2)]
-        normal = np.stack([np.stack(s[0:3], -1), np.stack(s[1:4], -1), np.stack(s[2:5], -1)], -2)
-        normal = normal + np.eye(3) * (1e-9 * (s[0] + s[4]) + 1e-300)[:, None, None]
-        solution = np.linalg.solve(normal, np.stack(t, -1)[..., None])[..., 0]
+        wl = weight * log_y
+        s = [np.sum(weight, axis=-1)] + [np.einsum("pk,pk->p", weight, v) for v in powers]
+        t = [np.sum(wl, axis=-1), np.einsum("pk,pk->p", wl, x), np.einsum("pk,pk->p", wl, x2)]
+        s = [v.astype(np.float64) for v in s]
+        t = [v.astype(np.float64) for v in t]
+        ridge = 1e-9 * (s[0] + s[4]) + 1e-300
+        a, b, c = _solve_normal(s, t, ridge)
         # c >= 0 would be a non-physical (negative) width: fix c = kappa, solve for a, b.
-        bad = ~(solution[:, 2] < 0)
+        bad = ~(c < 0)
         if bad.any():
-            n2 = np.stack([np.stack(s[0:2], -1), np.stack(s[1:3], -1)], -2)[bad]
-            r2 = np.stack([t[0] - kappa * s[2], t[1] - kappa * s[3]], -1)[bad]
-            n2 = n2 + np.eye(2) * (1e-9 * (s[0][bad] + s[2][bad]) + 1e-300)[:, None, None]
-            ab = np.linalg.solve(n2, r2[..., None])[..., 0]
-            solution[bad] = np.concatenate([ab, np.full((bad.sum(), 1), kappa)], -1)
-        change = np.max(np.abs(solution - coef[active]) / (np.abs(solution) + 1e-3), axis=-1)
-        coef[active] = solution
-        steps[active] += 1
-        exponent = solution[:, :1] + solution[:, 1:2] * xa + solution[:, 2:3] * x2
-        fitted = np.exp(np.clip(exponent, -80, 80)).astype(x.dtype)
-        fitted = np.where(positive[active], fitted, 0.0)
-        residual = np.sqrt(np.sum((fitted - y[active]) ** 2, axis=-1, dtype=np.float64)) / y_norm[active]
-        weight[active] = fitted * fitted
-        done = (residual < tolerance) | (change < 1e-3)
-        active = active[~done]
-        if active.size == 0:
+            r0, r1 = t[0] - kappa * s[2], t[1] - kappa * s[3]
+            n00, n11 = s[0] + ridge, s[2] + ridge
+            det = n00 * n11 - s[1] * s[1]
+            det = np.where(det != 0, det, 1e-300)
+            a = np.where(bad, (n11 * r0 - s[1] * r1) / det, a)
+            b = np.where(bad, (n00 * r1 - s[1] * r0) / det, b)
+            c = np.where(bad, kappa, c)
+        # The stopping rule compares the parabola's coefficients in x itself.
+        xc = centre[index]
+        solution = np.stack([a - b * xc + c * xc * xc, b - 2 * c * xc, c], -1)
+        change = np.max(np.abs(solution - previous) / (np.abs(solution) + 1e-3), axis=-1)
+        coef[index] = solution
+        steps[index] += 1
+        fitted = c.astype(np.float32)[:, None] * x
+        fitted += b.astype(np.float32)[:, None]
+        fitted *= x
+        fitted += a.astype(np.float32)[:, None]
+        np.exp(np.clip(fitted, -80, 40, out=fitted), out=fitted)     # exp(40)^2 stays finite in float32
+        fitted *= positive
+        diff = fitted - y
+        residual = np.sqrt(np.einsum("pk,pk->p", diff, diff).astype(np.float64)) / y_norm
+        np.multiply(fitted, fitted, out=weight)
+        going = ~((residual < tolerance) | (change < 1e-3))
+        if not going.any():
             break
+        if not going.all():
+            index, previous = index[going], solution[going]
+            powers = [v[going] for v in powers]
+            x, x2 = powers[0], powers[1]
+            y, log_y, weight, positive, y_norm = (v[going] for v in (y, log_y, weight, positive, y_norm))
+        else:
+            previous = solution
     a, b, c = coef[:, 0], coef[:, 1], coef[:, 2]
     mu = -b / (2 * c)
     sigma = np.sqrt(-1.0 / (2 * c))
@@ -317,16 +410,27 @@ def irls_gaussian(x, y, iterations=10, tolerance=0.01, kappa=-1e-3, keep=40):
 
 # --------------------------------------------------------------------------- colours
 
+# Signals (P, n, 3) are best stored as colour planes (calibrate.BandSource.read),
+# so that every ``signal[..., c]`` below is one contiguous (P, n) block.
+
 def signal_energy(signal):
     """Sum over lights of signal^2 per channel: (P, n, 3) -> (P, 3) float64."""
-    return np.einsum("pnc,pnc->pc", signal, signal, dtype=np.float64)
+    return np.stack([np.einsum("pn,pn->p", signal[..., c], signal[..., c]) for c in range(3)], -1).astype(np.float64)
+
+
+def grey_signal(signal):
+    """The channel mean (P, n) of a signal (P, n, 3)."""
+    grey = np.add(signal[..., 0], signal[..., 1])
+    grey += signal[..., 2]
+    grey *= 1.0 / 3.0
+    return grey
 
 
 def _project(basis, signal):
     """sum_j basis_j signal_jc: (P or 1, n), (P, n, 3) -> (P, 3) float64."""
     if basis.shape[0] == 1:
-        return (basis[0] @ signal.transpose(1, 0, 2).reshape(signal.shape[1], -1)).reshape(-1, 3).astype(np.float64)
-    return np.matmul(basis[:, None, :], signal)[:, 0, :].astype(np.float64)
+        return np.stack([signal[..., c] @ basis[0] for c in range(3)], -1).astype(np.float64)
+    return np.stack([np.einsum("pn,pn->p", basis, signal[..., c]) for c in range(3)], -1).astype(np.float64)
 
 
 def solve_colours(signal, diffuse_basis, fiber_basis, energy=None, ridge=1e-4):
@@ -341,9 +445,10 @@ def solve_colours(signal, diffuse_basis, fiber_basis, energy=None, ridge=1e-4):
     pixels = signal.shape[0]
     energy = signal_energy(signal) if energy is None else energy
     d = diffuse_basis
-    dd = np.broadcast_to(np.sum(d.astype(np.float64) ** 2, axis=-1), (pixels,))[:, None]
-    ff = np.sum(fiber_basis.astype(np.float64) ** 2, axis=-1)[:, None] + ridge * dd + 1e-30
-    df = np.broadcast_to(np.sum(d * fiber_basis, axis=-1, dtype=np.float64), (pixels,))[:, None]
+    dot = lambda a, b: np.einsum("pn,pn->p", a, b).astype(np.float64)  # noqa: E731
+    dd = np.broadcast_to(dot(d, d), (pixels,))[:, None]
+    ff = dot(fiber_basis, fiber_basis)[:, None] + ridge * dd + 1e-30
+    df = np.broadcast_to(dot(np.broadcast_to(d, fiber_basis.shape), fiber_basis), (pixels,))[:, None]
     dy = _project(d, signal)
     fy = _project(fiber_basis, signal)
     det = np.maximum(dd * ff - df * df, 1e-12 * dd * ff)
@@ -374,22 +479,34 @@ def lobe_and_gradient(s_in, s_out, azimuth, elevation, log_beta, gradient=True):
     ce, se = np.cos(elevation).astype(dtype)[:, None], np.sin(elevation).astype(dtype)[:, None]
     beta = np.exp(log_beta).astype(dtype)[:, None]
     # u = (ce ca, ce sa, se); du/daz = (-ce sa, ce ca, 0); du/del = (-se ca, -se sa, ce)
-    hx_i = s_in[..., 0] * ca + s_in[..., 1] * sa          # s . (ca, sa, 0)
-    vx_i = -s_in[..., 0] * sa + s_in[..., 1] * ca         # s . (-sa, ca, 0)
-    a_i = ce * hx_i + se * s_in[..., 2]
+    limit = dtype.type(0.999999)
+    # a = s . u, in place on (P, n) arrays: this runs for every start and step.
+    a_i = np.multiply(s_in[..., 0], ce * ca)
+    tmp = np.multiply(s_in[..., 1], ce * sa)
+    a_i += tmp
+    np.multiply(s_in[..., 2], se, out=tmp)
+    a_i += tmp
     so = s_out[:, None, :]
-    hx_o = so[..., 0] * ca + so[..., 1] * sa
-    vx_o = -so[..., 0] * sa + so[..., 1] * ca
-    a_o = ce * hx_o + se * so[..., 2]
-    a_i = np.clip(a_i, -0.999999, 0.999999)
-    a_o = np.clip(a_o, -0.999999, 0.999999)
-    psi_i, psi_o = np.arcsin(a_i), np.arcsin(a_o)
-    psi_h, psi_d = psi_o + psi_i, psi_o - psi_i
-    half_d = 0.5 * psi_d
+    a_o = np.clip(ce * (so[..., 0] * ca + so[..., 1] * sa) + se * so[..., 2], -limit, limit)   # (P or 1, 1)
+    np.minimum(np.maximum(a_i, -limit, out=a_i), limit, out=a_i)
+    psi_i = np.arcsin(a_i, out=tmp)
+    psi_o = np.arcsin(a_o)
+    psi_h = psi_i + psi_o
+    half_d = np.subtract(psi_o, psi_i, out=psi_i)
+    half_d *= 0.5
     cos_half = np.cos(half_d)
-    lobe = np.exp(-0.5 * (psi_h / beta) ** 2) / ((beta * dtype.type(model.SQRT_2PI)) * (cos_half * cos_half))
+    lobe = np.multiply(psi_h, psi_h)
+    lobe *= -0.5 / (beta * beta)
+    np.exp(lobe, out=lobe)
+    cos_half *= cos_half
+    cos_half *= beta * dtype.type(model.SQRT_2PI)
+    lobe /= cos_half
     if not gradient:
         return lobe, None, psi_h
+    hx_i = s_in[..., 0] * ca + s_in[..., 1] * sa          # s . (ca, sa, 0)
+    vx_i = -s_in[..., 0] * sa + s_in[..., 1] * ca         # s . (-sa, ca, 0)
+    hx_o = so[..., 0] * ca + so[..., 1] * sa
+    vx_o = -so[..., 0] * sa + so[..., 1] * ca
     inv_i = 1.0 / np.sqrt(1.0 - a_i * a_i)
     inv_o = 1.0 / np.sqrt(1.0 - a_o * a_o)
     dpsi_i_daz, dpsi_o_daz = ce * vx_i * inv_i, ce * vx_o * inv_o
@@ -425,9 +542,9 @@ class BandResult:
 def fit_band(signal, geom, ior, rings, options):
     """Fit P pixels. signal: (P, n, 3) BRDF values; geom: OrbitGeometry. Returns BandResult."""
     s_in, s_out = geom.refracted(ior)
-    t_io = geom.transmittance(ior).astype(np.float32)                # (P or 1, n)
-    diffuse_basis = (t_io / np.pi).astype(np.float32)
-    grey = signal.mean(axis=-1)
+    t_io = geom.transmittance(ior).astype(np.float32, copy=False)    # (P or 1, n)
+    diffuse_basis = t_io * np.float32(1.0 / np.pi)
+    grey = grey_signal(signal)
     energy = signal_energy(signal)
 
     # Thesis lines 7-11: the fold axis (fiber azimuth). The best axis and the one
@@ -439,11 +556,12 @@ def fit_band(signal, geom, ior, rings, options):
     # The 1D Gaussian profile is that of one orbit (one incidence): with several
     # rings the IRLS takes the ring of most lights; every light enters the fits.
     orbit = max(rings, key=lambda ring: len(ring[0]))[0]
-    orbit_grey = grey[:, orbit]
+    every = np.array_equal(np.sort(orbit), np.arange(grey.shape[1]))   # the usual case: one ring (order is free)
+    orbit_grey = grey if every else grey[:, orbit]
     k = max(1, int(round(options.baseline_percentile / 100 * (orbit_grey.shape[1] - 1))))
-    baseline = np.partition(orbit_grey, k, axis=-1)[:, k:k + 1]
+    baseline = np.sort(orbit_grey, axis=-1)[:, k:k + 1]           # (a vectorised sort beats partition here)
     y = orbit_grey - baseline
-    s_orbit = s_in[:, orbit]
+    s_orbit = s_in if every else s_in[:, orbit]
     sx = s_orbit[..., 0] + s_out[:, None, 0]
     sy = s_orbit[..., 1] + s_out[:, None, 1]
     q = np.broadcast_to(s_orbit[..., 2] + s_out[:, None, 2], y.shape).mean(axis=-1)
@@ -574,12 +692,14 @@ def refine(signal, energy, s_in, s_out, t_io, diffuse_basis, params, k_d, k_f, r
 
 # --------------------------------------------------------------------------- the whole capture
 
-def band_geometry(capture, row_begin, row_end, dtype=np.float32):
-    """OrbitGeometry of a band and the scale (P or 1, n, 3) with radiance = f_r * scale.
+def band_geometry(capture, row_begin, row_end, dtype=np.float32, scale=True):
+    """OrbitGeometry of a band and the scale (P or 1, n, 3) with radiance = f_r * scale
+    (None unless ``scale``: BRDF captures do not need it).
 
     Distant lights with an orthographic camera share one geometry for all
     pixels (leading axis 1); point lights and pinhole cameras get the exact
-    per-pixel directions and 1/d^2 falloff (SPEC section 2).
+    per-pixel directions and 1/d^2 falloff (SPEC section 2). Per-pixel
+    directions are stored as component planes (model.component_planes).
     """
     positions = capture.pixel_positions(row_begin, row_end).reshape(-1, 3).astype(dtype)
     distant = all(not light.is_point for light in capture.lights)
@@ -589,23 +709,28 @@ def band_geometry(capture, row_begin, row_end, dtype=np.float32):
         wi = np.stack([light.direction for light in capture.lights]).astype(dtype)[None]
         rgb = np.stack([light.irradiance if light.irradiance is not None else np.ones(3)
                         for light in capture.lights]).astype(dtype)[None]
-        return OrbitGeometry(wi, wo), rgb * wi[..., 2:3]
+        return OrbitGeometry(wi, wo), (rgb * wi[..., 2:3] if scale else None)
     if not all(light.is_point for light in capture.lights):
-        wi, scale = zip(*(geometry.light_directions(light, positions) for light in capture.lights))
-        return OrbitGeometry(np.stack(wi, 1).astype(dtype), wo), np.stack(scale, 1).astype(dtype)
+        wi, irradiance = zip(*(geometry.light_directions(light, positions) for light in capture.lights))
+        return OrbitGeometry(np.stack(wi, 1).astype(dtype), wo), (np.stack(irradiance, 1).astype(dtype) if scale else None)
     lights = np.stack([light.position_m for light in capture.lights]).astype(dtype)          # (n, 3)
-    intensity = np.stack([light.intensity for light in capture.lights]).astype(dtype)        # (n, 3)
     # Pixels lie in z = 0 (SPEC section 1), so the offset's z is the light's height.
-    dx = lights[None, :, 0] - positions[:, 0:1]
-    dy = lights[None, :, 1] - positions[:, 1:2]
-    dz = np.broadcast_to(lights[None, :, 2], dx.shape)
-    inv = 1.0 / np.sqrt(dx * dx + dy * dy + dz * dz)
-    wi = np.empty(dx.shape + (3,), dtype)
-    np.multiply(dx, inv, out=wi[..., 0])
-    np.multiply(dy, inv, out=wi[..., 1])
-    np.multiply(dz, inv, out=wi[..., 2])
-    scale = intensity[None] * (dz * inv * inv * inv)[..., None]                         # I cos / d^2
-    return OrbitGeometry(wi, wo), scale
+    wi = model.component_planes((len(positions), len(lights)), dtype)
+    dx, dy, dz = wi[..., 0], wi[..., 1], wi[..., 2]
+    np.subtract(lights[None, :, 0], positions[:, 0:1], out=dx)
+    np.subtract(lights[None, :, 1], positions[:, 1:2], out=dy)
+    inv = dx * dx
+    inv += dy * dy
+    inv += lights[None, :, 2] ** 2
+    np.sqrt(inv, out=inv)
+    np.divide(1.0, inv, out=inv)
+    dx *= inv
+    dy *= inv
+    np.multiply(lights[None, :, 2], inv, out=dz)
+    if not scale:
+        return OrbitGeometry(wi, wo), None
+    intensity = np.stack([light.intensity for light in capture.lights]).astype(dtype)        # (n, 3)
+    return OrbitGeometry(wi, wo), intensity[None] * (dz * inv * inv)[..., None]               # I cos / d^2
 
 
 def prepare_rings(capture):
@@ -661,9 +786,9 @@ def fit_rows(capture, row_begin, row_end, options=None, progress=null_progress, 
     def fit_one(stack, mask, band_begin, band_end):
         t0 = time.perf_counter()
         signal = stack.reshape(-1, n, 3)
-        geom, scale = band_geometry(capture, band_begin, band_end)
-        if bands.values == "radiance":
-            signal = signal / np.maximum(scale, 1e-30)
+        geom, scale = band_geometry(capture, band_begin, band_end, scale=bands.values == "radiance")
+        if scale is not None:
+            np.divide(signal, np.maximum(scale, 1e-30), out=signal)       # this band's own buffer
         if options.subtract_coat:
             signal = _subtract_coat(signal, geom, capture.ior, options, width)
         return _fit_masked(signal, geom, capture.ior, rings, options, mask), time.perf_counter() - t0
@@ -833,13 +958,19 @@ def _subtract_coat(signal, geom, ior, options, width, stride=8):
     is about 0.2% of the diffuse term, so it is taken off. With per-pixel
     geometry it is evaluated on every ``stride``-th column of each row and
     interpolated linearly between them: it varies over centimetres, not pixels.
+    ``signal`` (P, n, 3) is modified in place and returned.
     """
     def coat_of(wi, wo):
         return options.coat_weight * model.ggx_coat(wi, wo[:, None, :], ior, options.coat_roughness)
 
     per_pixel = max(geom.wi.shape[0], geom.wo.shape[0])
+    def subtract(coat):
+        for c in range(3):
+            signal[..., c] -= coat
+        return signal
+
     if per_pixel == 1 or width < 4 * stride or per_pixel % width:
-        return signal - coat_of(geom.wi, geom.wo)[..., None]
+        return subtract(coat_of(geom.wi, geom.wo))
     rows = per_pixel // width
     columns = np.unique(np.concatenate([np.arange(0, width, stride), [width - 1]]))
     pick = (np.arange(rows)[:, None] * width + columns[None, :]).reshape(-1)
@@ -850,7 +981,7 @@ def _subtract_coat(signal, geom, ior, options, width, stride=8):
     left = right - 1
     t = ((np.arange(width) - columns[left]) / (columns[right] - columns[left])).astype(signal.dtype)[None, :, None]
     coat = coarse[:, left] * (1 - t) + coarse[:, right] * t
-    return signal - coat.reshape(per_pixel, -1, 1)
+    return subtract(coat.reshape(per_pixel, -1))
 
 
 def _fit_masked(signal, geom, ior, rings, options, mask):

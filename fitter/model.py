@@ -25,16 +25,31 @@ def fresnel_dielectric(cos_theta, ior=DEFAULT_IOR):
     cos_theta: (...,) cosine of the incidence angle, clipped to [0, 1].
     """
     c = np.clip(cos_theta, 0.0, 1.0)
-    sin2_t = (1.0 - c * c) / (ior * ior)
-    cos_t = np.sqrt(np.maximum(1.0 - sin2_t, 0.0))
-    r_s = (c - ior * cos_t) / (c + ior * cos_t)
-    r_p = (ior * c - cos_t) / (ior * c + cos_t)
-    return 0.5 * (r_s * r_s + r_p * r_p)
+    scalar = c.ndim == 0
+    c = np.atleast_1d(c)
+    # In place: this runs on every (pixel, light) of a fit.
+    cos_t = c * c
+    cos_t -= 1.0
+    cos_t *= 1.0 / (ior * ior)
+    cos_t += 1.0                                   # 1 - sin^2(theta_t)
+    np.sqrt(np.maximum(cos_t, 0.0, out=cos_t), out=cos_t)
+    a, b = c - ior * cos_t, c + ior * cos_t
+    a /= b                                         # r_s
+    a *= a
+    b = ior * c
+    r_p = b - cos_t
+    b += cos_t
+    r_p /= b
+    r_p *= r_p
+    a += r_p
+    a *= 0.5
+    return a[0] if scalar else a
 
 
 def transmittance(w, ior=DEFAULT_IOR):
     """T(w) = 1 - F(w_z) (SPEC section 2). w: (..., 3) -> (...,)."""
-    return 1.0 - fresnel_dielectric(w[..., 2], ior)
+    t = fresnel_dielectric(w[..., 2], ior)
+    return np.subtract(1.0, t, out=t) if isinstance(t, np.ndarray) else 1.0 - t
 
 
 def refract_in(w, ior=DEFAULT_IOR):
@@ -42,10 +57,21 @@ def refract_in(w, ior=DEFAULT_IOR):
 
     w: (..., 3) unit, w_z > 0 -> (..., 3) unit.
     """
-    sx = w[..., 0] / ior
-    sy = w[..., 1] / ior
-    sz = np.sqrt(np.maximum(1.0 - sx * sx - sy * sy, 0.0))
-    return np.stack([sx, sy, sz], axis=-1)
+    out = component_planes(w.shape[:-1], np.result_type(w, np.float32))
+    sx, sy, sz = out[..., 0], out[..., 1], out[..., 2]
+    np.multiply(w[..., 0], 1.0 / ior, out=sx)
+    np.multiply(w[..., 1], 1.0 / ior, out=sy)
+    np.multiply(sx, sx, out=sz)
+    sz += sy * sy
+    np.subtract(1.0, sz, out=sz)
+    np.sqrt(np.maximum(sz, 0.0, out=sz), out=sz)
+    return out
+
+
+def component_planes(shape, dtype):
+    """An empty (*shape, 3) array of vectors stored as three planes, so that each
+    component ``v[..., k]`` is contiguous (fast per-component array code)."""
+    return np.moveaxis(np.empty((3,) + tuple(shape), dtype), 0, -1)
 
 
 def gaussian(beta, x):

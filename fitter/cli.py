@@ -92,9 +92,10 @@ def cmd_simulate(args):
 
 
 def fit_options(args):
+    common = dict(chunk_pixels=args.chunk_pixels, threads=args.threads, processes=args.processes)
     if args.fast:
-        return fit.thesis_options(chunk_pixels=args.chunk_pixels, threads=args.threads)
-    return fit.FitOptions(refine_iterations=args.iterations, chunk_pixels=args.chunk_pixels, threads=args.threads)
+        return fit.thesis_options(**common)
+    return fit.FitOptions(refine_iterations=args.iterations, **common)
 
 
 def cmd_fit(args):
@@ -263,7 +264,9 @@ def build_parser():
     p.add_argument("--fast", action="store_true", help="the thesis method alone (no model refinement)")
     p.add_argument("--iterations", type=int, default=8, help="Levenberg-Marquardt iterations (default 8)")
     p.add_argument("--chunk-pixels", type=int, default=8192, help="pixels per row band (bounds memory)")
-    p.add_argument("--threads", type=int, default=0, help="threads fitting bands (default: up to 2)")
+    p.add_argument("--threads", type=int, default=0, help="threads fitting bands in one process (default: up to 2)")
+    p.add_argument("--processes", type=int, default=0,
+                   help="worker processes (default: one per core from a quarter megapixel; 1: one process)")
     p.add_argument("--scheduler", default=None, help="Dask scheduler address: fit tiles on that cluster")
     p.add_argument("--workers", type=int, default=0, help="fit tiles on a local Dask cluster of N workers")
     p.set_defaults(func=cmd_fit)

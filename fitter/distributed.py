@@ -10,27 +10,17 @@ single-process fit, so the maps are identical. Dask is imported lazily.
 """
 from __future__ import annotations
 
-import math
 import time
 from pathlib import Path
 
-import numpy as np
-
 from . import fit, formats
+from .parallel import tiles
 from .progress import null_progress
 
 
 def _fit_tile(capture_folder, row_begin, row_end, options):
-    maps, stats = fit.fit_rows(formats.load_capture(capture_folder), row_begin, row_end, options)
+    maps, stats = fit.fit_rows(formats.load_capture(capture_folder), row_begin, row_end, options, overlap=False)
     return row_begin, row_end, maps, stats
-
-
-def tiles(capture, options, tile_bands=None, workers=1):
-    """[(row_begin, row_end)] of whole bands; by default about 4 tiles per worker."""
-    rows = fit.band_rows(capture, options)
-    bands = math.ceil(capture.height / rows)
-    per_tile = tile_bands or max(1, math.ceil(bands / max(4 * workers, 1)))
-    return [(b * rows, min(capture.height, (b + per_tile) * rows)) for b in range(0, bands, per_tile)]
 
 
 def fit_capture_distributed(capture_dir, maps_dir=None, options=None, scheduler=None, workers=None,
@@ -63,10 +53,7 @@ def fit_capture_distributed(capture_dir, maps_dir=None, options=None, scheduler=
         parts = tiles(capture, options, tile_bands, count)
         folder = str(Path(capture.folder).resolve())
         futures = [client.submit(_fit_tile, folder, r0, r1, options, pure=False) for r0, r1 in parts]
-        out = {name: np.zeros((capture.height, capture.width, 3), np.float32)
-               for name in ("diffuse", "fiber_color", "fiber_direction")}
-        out.update({name: np.zeros((capture.height, capture.width), np.float32)
-                    for name in ("highlight_width", "fit_case", "fit_error")})
+        out = fit.empty_maps(capture.height, capture.width)
         stats = {"timings": {"read_s": 0.0, "fit_s": 0.0}, "pixels": 0, "irls_steps_sum": 0.0,
                  "refine_steps_sum": 0.0, "saturated_samples": 0}
         done = 0

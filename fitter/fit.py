@@ -37,7 +37,8 @@ class FitOptions:
     axis_candidates: int = 2          # 2: also try the axis 90 degrees away, keep the better fit
     elevation_starts_deg: tuple = (-45.0, -30.0, -15.0, 15.0, 30.0, 45.0)  # compete with the IRLS elevation
     chunk_pixels: int = 8192          # pixels per row band (memory bound; small bands stay in cache)
-    threads: int = 0                  # threads fitting bands (0: up to 2, one per core)
+    threads: int = 0                  # threads fitting bands in one process (0: up to 2, one per core)
+    processes: int = 0                # worker processes (0: one per core for large captures, see fitter.parallel)
     fill_matte: bool = True           # give matte pixels the axis and width of their fibrous neighbours
     subtract_coat: bool = True        # remove the (tiny) GGX coat before fitting
     coat_roughness: float = model.DEFAULT_COAT_ROUGHNESS
@@ -60,15 +61,36 @@ class OrbitGeometry:
     """
     wi: np.ndarray
     wo: np.ndarray
+    # Precomputed (see smooth_band_inputs): "s_in", "s_out" (refracted wi, wo) and "t_io".
+    cache: dict = dataclasses.field(default_factory=dict)
 
     def refracted(self, ior):
+        if "s_in" in self.cache:
+            return self.cache["s_in"], self.cache["s_out"]
         return model.refract_in(self.wi, ior), model.refract_in(self.wo, ior)
 
     def transmittance(self, ior):
         """T(wi) T(wo): (P or 1, n)."""
+        if "t_io" in self.cache:
+            return self.cache["t_io"]
         t = model.transmittance(self.wi, ior)
         t *= model.transmittance(self.wo, ior)[:, None]
         return t
+
+    def subset(self, index):
+        """The geometry of some pixels (a boolean mask or indices over P)."""
+        pixels = max(self.wo.shape[0], *(v.shape[0] for v in self.cache.values()),
+                     self.wi.shape[0] if self.wi is not None else 1)
+        pick = lambda a: None if a is None else (take_pixels(a, index) if a.shape[0] == pixels > 1 else a)  # noqa: E731
+        return OrbitGeometry(pick(self.wi), pick(self.wo), {k: pick(v) for k, v in self.cache.items()})
+
+
+def take_pixels(array, index):
+    """array[index] along the pixel axis, keeping vectors (P, ..., 3) as component planes."""
+    if array.ndim >= 2 and array.shape[-1] == 3 and array.strides[-1] > array.strides[0]:
+        planes = np.moveaxis(array, -1, 0)[:, index]
+        return np.moveaxis(np.ascontiguousarray(planes), 0, -1)
+    return array[index]
 
 
 def ring_groups(capture, tolerance_deg=2.0):
@@ -144,8 +166,6 @@ class RingTransform:
         self.weight[0] = 1.0
         if n % 2 == 0:
             self.weight[-1] = 1.0
-        even = np.where(self.freq % 2 == 0, 2.0, 0.0)
-        self.even_twice = np.concatenate([even, even]).astype(np.float32)   # [Re, Im] layout
         self._inverse = {}
 
     def inverse(self, positions):
@@ -163,25 +183,49 @@ class RingTransform:
     def evaluate(self, spectrum, positions):
         return spectrum @ self.inverse(positions)
 
-    def slope_terms(self, spectrum):
-        """Per-pixel coefficients (P, 4F) for :meth:`derivatives` of a spectrum (P, 2F)."""
+    def evaluate_even(self, spectrum, positions):
+        """:meth:`evaluate` of a spectrum whose odd frequencies are zero, given only its
+        even ones (P, 2 F_even) as ``spectrum[:, even_columns]``: half the product."""
+        key = ("even", len(positions), float(positions[0]), float(positions[-1]))
+        if key not in self._inverse:
+            self._inverse[key] = np.ascontiguousarray(self.inverse(positions)[self.even_columns])
+        return spectrum @ self._inverse[key]
+
+    @property
+    def even_columns(self):
+        even = np.flatnonzero(self.freq % 2 == 0)
+        return np.concatenate([even, len(self.freq) + even])
+
+    def slope_terms(self, spectrum, scale=1.0):
+        """Per-pixel coefficients for :meth:`derivatives` of ``scale`` times a spectrum (P, 2F)."""
         f = len(self.freq)
-        omega = 2 * np.pi * self.freq / self.n
-        scale = (self.weight / self.n * omega).astype(np.float32)
-        re, im = spectrum[:, :f] * scale, spectrum[:, f:] * scale
-        return np.concatenate([re, im, re * omega.astype(np.float32), im * omega.astype(np.float32)], axis=-1)
+        factor = (scale * self.weight / self.n * (2 * np.pi * self.freq / self.n)).astype(np.float32)
+        return spectrum[:, :f] * factor, spectrum[:, f:] * factor
 
     def derivatives(self, terms, s):
         """d/ds and d^2/ds^2 of the sequence at per-pixel positions s (P,), given its
         :meth:`slope_terms`. The sequence is sum re cos(w s) - im sin(w s)."""
-        f = len(self.freq)
         omega = (2 * np.pi * self.freq / self.n).astype(np.float32)
+        re, im = terms
         angle = omega[None, :] * s.astype(np.float32)[:, None]
-        cos, sin = np.cos(angle), np.sin(angle)
-        re, im, re2, im2 = terms[:, :f], terms[:, f:2 * f], terms[:, 2 * f:3 * f], terms[:, 3 * f:]
+        cos, sin = np.cos(angle), np.sin(angle, out=angle)
         first = -(np.einsum("pf,pf->p", re, sin) + np.einsum("pf,pf->p", im, cos))
-        second = np.einsum("pf,pf->p", im2, sin) - np.einsum("pf,pf->p", re2, cos)
+        sin *= omega
+        cos *= omega
+        second = np.einsum("pf,pf->p", im, sin) - np.einsum("pf,pf->p", re, cos)
         return first.astype(np.float64), second.astype(np.float64)
+
+
+def _complex_square(x):
+    """[Re, Im] halves (P, 2F) -> the square of each complex value, same layout."""
+    f = x.shape[-1] // 2
+    re, im = x[:, :f], x[:, f:]
+    out = np.empty_like(x)
+    np.multiply(re, re, out=out[:, :f])
+    out[:, :f] -= im * im
+    np.multiply(re, im, out=out[:, f:])
+    out[:, f:] *= 2.0
+    return out
 
 
 def _complex_product(x, y):
@@ -225,7 +269,8 @@ def symmetry_axis(grey, rings, samples=0, penalty=0.5, newton_steps=2):
         z = _gather_or_resample(grey, indices, matrix)                       # (P, N)
         mz = z if full else z * mask.astype(np.float32)
         a_hat = dft.spectrum(mz)
-        b_hat = dft.spectrum(mz * z)
+        # With every grid point lit only the DC term of (m z^2)^ is needed: sum z^2.
+        b_hat = np.einsum("pn,pn->p", z, z)[:, None] if full else dft.spectrum(mz * z)
         m_hat = dft.spectrum(mask[None].astype(np.float32))
         count = float(mask.sum())
         mean = a_hat[:, :1] / count
@@ -236,13 +281,13 @@ def symmetry_axis(grey, rings, samples=0, penalty=0.5, newton_steps=2):
         if full:
             # m = 1: m_hat is N at frequency 0 only, so 2 (z^2 * m) is the constant
             # 2 N sum z^2 (a DC term), and the overlap is N everywhere.
-            fold_hat = _complex_product(a_hat, a_hat)
+            fold_hat = _complex_square(a_hat)
             fold_hat *= -2.0
             fold_hat[:, :1] += (2.0 * n) * b_hat[:, :1]
             fold_hat /= variance
             score = dft.evaluate(fold_hat / float(overlap.flat[0]), positions)
         else:
-            fold_hat = (2 * _complex_product(b_hat, m_hat) - 2 * _complex_product(a_hat, a_hat)) / variance
+            fold_hat = (2 * _complex_product(b_hat, m_hat) - 2 * _complex_square(a_hat)) / variance
             score = dft.evaluate(fold_hat, positions) / overlap
         np.maximum(score, 0.0, out=score)
         score += 0.02
@@ -250,17 +295,17 @@ def symmetry_axis(grey, rings, samples=0, penalty=0.5, newton_steps=2):
         # give a second symmetry axis 90 degrees away, through both peaks).
         # z(phi) + z(phi + pi) keeps only the even frequencies of z, doubled; its
         # spectrum is shifted and scaled first so that it reads (value - 2 lo) / (2 (hi - lo)).
-        z_hat = (a_hat if count == n else dft.spectrum(z)) * dft.even_twice
+        z_hat = (a_hat if count == n else dft.spectrum(z))[:, dft.even_columns]
         lo, hi = z.min(axis=-1, keepdims=True), z.max(axis=-1, keepdims=True)
-        z_hat[:, :1] -= (2.0 * n) * lo
-        z_hat /= np.maximum(2 * (hi - lo), 1e-12)
-        weight = dft.evaluate(z_hat, (axes - g0) * n / (2 * np.pi))
+        z_hat[:, :1] -= float(n) * lo                                # the DC (frequency 0) term
+        z_hat /= np.maximum(hi - lo, 1e-12)
+        weight = dft.evaluate_even(z_hat, (axes - g0) * n / (2 * np.pi))
         np.minimum(np.maximum(weight, 0.0, out=weight), 1.0, out=weight)
         weight *= penalty
         weight += 1.0
         score *= weight
         total = score if total is None else total + score
-        series.append((dft.slope_terms(fold_hat / float(np.mean(overlap))), g0, n, dft))
+        series.append((dft.slope_terms(fold_hat, 1.0 / float(np.mean(overlap))), g0, n, dft))
     rows = np.arange(grey.shape[0])
     pick = np.argmin(total, axis=-1)
     s0, s1, s2 = total[rows, (pick - 1) % samples], total[rows, pick], total[rows, (pick + 1) % samples]
@@ -702,6 +747,11 @@ def band_geometry(capture, row_begin, row_end, dtype=np.float32, scale=True):
     directions are stored as component planes (model.component_planes).
     """
     positions = capture.pixel_positions(row_begin, row_end).reshape(-1, 3).astype(dtype)
+    return geometry_at(capture, positions, dtype, scale)
+
+
+def geometry_at(capture, positions, dtype=np.float32, scale=True):
+    """:func:`band_geometry` at sample-frame positions (m, 3) in the plane z = 0."""
     distant = all(not light.is_point for light in capture.lights)
     orthographic = capture.camera["type"] == "orthographic"
     wo = geometry.view_directions(capture.camera, positions[:1] if orthographic else positions).astype(dtype)
@@ -733,6 +783,70 @@ def band_geometry(capture, row_begin, row_end, dtype=np.float32, scale=True):
     return OrbitGeometry(wi, wo), intensity[None] * (dz * inv * inv)[..., None]               # I cos / d^2
 
 
+SMOOTH_TOLERANCE = 1e-7   # bound on the relative error of column interpolation (see smooth_band_inputs)
+
+
+def smooth_stride(capture, max_stride=8):
+    """The column stride of :func:`smooth_band_inputs` for a capture, 1 where it does not apply.
+
+    Linear interpolation over s pixels of pitch h of a direction to a light at
+    distance d errs by about (s h / d)^2 / 8 (relative); s is the largest stride
+    (at most ``max_stride``) that keeps this under SMOOTH_TOLERANCE.
+    """
+    if not all(light.is_point for light in capture.lights) or capture.width < 4 * max_stride:
+        return 1
+    nearest = min(float(np.linalg.norm(light.position_m)) for light in capture.lights)
+    stride = int(nearest * math.sqrt(8 * SMOOTH_TOLERANCE) / capture.pixel_pitch_m)
+    return min(stride, max_stride) if stride >= 2 else 1
+
+
+def smooth_band_inputs(capture, row_begin, row_end, options, scale=False):
+    """Point-light geometry of a band from every ``stride``-th column, interpolated.
+
+    Light directions, their refraction, T(wi), the radiance scale and the GGX
+    coat vary over centimetres, not pixels: they are evaluated exactly on every
+    :func:`smooth_stride`-th column (and the last) of each row and linearly
+    interpolated between (relative error under SMOOTH_TOLERANCE; the view
+    direction and T(wo) stay exact per pixel). Returns (OrbitGeometry with
+    ``wi`` None and its refraction and transmittance cached, scale or None,
+    coat (P, n)), or None where the stride is 1 (use :func:`band_geometry`).
+    """
+    stride = smooth_stride(capture)
+    if stride == 1:
+        return None
+    width, rows = capture.width, row_end - row_begin
+    columns = np.unique(np.concatenate([np.arange(0, width, stride), [width - 1]]))
+    positions = capture.pixel_positions(row_begin, row_end).astype(np.float32)        # (rows, W, 3)
+    coarse, coarse_scale = geometry_at(capture, positions[:, columns].reshape(-1, 3), scale=scale)
+    wo = geometry.view_directions(capture.camera, positions.reshape(-1, 3)[:1] if capture.camera["type"] ==
+                                  "orthographic" else positions.reshape(-1, 3)).astype(np.float32)
+    ior = capture.ior
+    right = np.clip(np.searchsorted(columns, np.arange(width), side="right"), 1, len(columns) - 1)
+    left = right - 1
+    t = ((np.arange(width) - columns[left]) / (columns[right] - columns[left])).astype(np.float32)[None, :, None]
+
+    def spread(values, out=None):
+        """(rows * C, n) on the coarse columns -> (rows * W, n) by linear interpolation."""
+        values = values.reshape(rows, len(columns), -1)
+        out = np.empty((rows, width, values.shape[-1]), np.float32) if out is None else out.reshape(rows, width, -1)
+        np.multiply(values[:, left], 1 - t, out=out)
+        out += values[:, right] * t
+        return out.reshape(rows * width, -1)
+
+    s_in_coarse = model.refract_in(coarse.wi, ior)
+    s_in = model.component_planes((rows * width, len(capture.lights)), np.float32)
+    for k in range(3):
+        spread(s_in_coarse[..., k], s_in[..., k])
+    t_io = spread(model.transmittance(coarse.wi, ior))
+    t_io *= model.transmittance(wo, ior)[:, None]
+    coat = spread(options.coat_weight * model.ggx_coat(coarse.wi, coarse.wo[:, None, :], ior, options.coat_roughness))
+    radiance_scale = None
+    if coarse_scale is not None:
+        radiance_scale = np.stack([spread(coarse_scale[..., c]) for c in range(3)], -1)
+    geom = OrbitGeometry(None, wo, {"s_in": s_in, "s_out": model.refract_in(wo, ior), "t_io": t_io})
+    return geom, radiance_scale, coat
+
+
 def prepare_rings(capture):
     rings = []
     for indices, azimuths in ring_groups(capture):
@@ -755,7 +869,12 @@ def fit_capture(capture_dir, maps_dir=None, options=None, progress=null_progress
     start = time.perf_counter()
     capture = capture_dir if isinstance(capture_dir, formats.Capture) else formats.load_capture(capture_dir)
     rings = prepare_rings(capture)
-    out, stats = fit_rows(capture, 0, capture.height, options, progress, rings)
+    from . import parallel
+    workers = parallel.worker_count(capture, options)
+    if workers > 1:
+        out, stats = parallel.fit_rows_in_processes(capture, options, workers, progress)
+    else:
+        out, stats = fit_rows(capture, 0, capture.height, options, progress, rings)
     stats["timings"]["total_s"] = time.perf_counter() - start
     return finish_fit(capture, out, stats, options, len(rings), maps_dir)
 
@@ -765,12 +884,21 @@ def band_rows(capture, options):
     return max(1, min(capture.height, options.chunk_pixels // capture.width))
 
 
-def fit_rows(capture, row_begin, row_end, options=None, progress=null_progress, rings=None):
+def empty_maps(height, width):
+    """The zeroed output arrays of :func:`fit_rows`: name -> (height, width[, 3]) float32."""
+    out = {name: np.zeros((height, width, 3), np.float32) for name in ("diffuse", "fiber_color", "fiber_direction")}
+    out.update({name: np.zeros((height, width), np.float32) for name in ("highlight_width", "fit_case", "fit_error")})
+    return out
+
+
+def fit_rows(capture, row_begin, row_end, options=None, progress=null_progress, rings=None, overlap=True):
     """Fit rows [row_begin, row_end) of a capture (bands of :func:`band_rows` from ``row_begin``).
 
     Returns (maps: name -> (rows, width[, 3]) float32, stats: per-pixel step
-    sums and counts, timings, saturated samples). The tile-parallel fit
-    (fitter.distributed) calls it per tile; :func:`fit_capture` once.
+    sums and counts, timings, saturated samples). The tile-parallel fits
+    (fitter.parallel, fitter.distributed) call it per tile, in one thread
+    (``overlap=False``: read a band, fit it, read the next); otherwise the
+    main thread reads while ``options.threads`` threads fit.
     """
     options = options or FitOptions()
     capture = capture if isinstance(capture, formats.Capture) else formats.load_capture(capture)
@@ -779,17 +907,23 @@ def fit_rows(capture, row_begin, row_end, options=None, progress=null_progress, 
     width, n = capture.width, len(capture.lights)
     rows_per_band = band_rows(capture, options)
     height = row_end - row_begin
-    out = {name: np.zeros((height, width, 3), np.float32) for name in ("diffuse", "fiber_color", "fiber_direction")}
-    out.update({name: np.zeros((height, width), np.float32) for name in ("highlight_width", "fit_case", "fit_error")})
+    out = empty_maps(height, width)
     irls_steps, refine_steps = [], []
 
     def fit_one(stack, mask, band_begin, band_end):
         t0 = time.perf_counter()
         signal = stack.reshape(-1, n, 3)
-        geom, scale = band_geometry(capture, band_begin, band_end, scale=bands.values == "radiance")
+        smooth = smooth_band_inputs(capture, band_begin, band_end, options, bands.values == "radiance")
+        if smooth is not None:
+            geom, scale, coat = smooth
+        else:
+            geom, scale = band_geometry(capture, band_begin, band_end, scale=bands.values == "radiance")
         if scale is not None:
             np.divide(signal, np.maximum(scale, 1e-30), out=signal)       # this band's own buffer
-        if options.subtract_coat:
+        if options.subtract_coat and smooth is not None:
+            for c in range(3):
+                signal[..., c] -= coat
+        elif options.subtract_coat:
             signal = _subtract_coat(signal, geom, capture.ior, options, width)
         return _fit_masked(signal, geom, capture.ior, rings, options, mask), time.perf_counter() - t0
 
@@ -815,38 +949,51 @@ def fit_rows(capture, row_begin, row_end, options=None, progress=null_progress, 
         bands.close()
         raise
     workers = max(1, options.threads or min(2, os.cpu_count() or 1))
+
+    def read_bands():
+        for band_begin in range(row_begin, row_end, rows_per_band):
+            band_end = min(row_end, band_begin + rows_per_band)
+            t0 = time.perf_counter()
+            stack = bands.read(band_begin, band_end)
+            mask = mask_reader.read_rows(band_begin, band_end)[..., 0].reshape(-1) != 0 if mask_reader else None
+            timings["read_s"] += time.perf_counter() - t0
+            yield band_begin, band_end, stack, mask
+
     pending = collections.deque()
-    # The main thread decodes band k + 1 while worker threads fit earlier bands
-    # (NumPy releases the GIL in its kernels); at most ``workers`` + 1 bands live.
-    with concurrent.futures.ThreadPoolExecutor(workers) as pool:
-        try:
-            for band_begin in range(row_begin, row_end, rows_per_band):
-                band_end = min(row_end, band_begin + rows_per_band)
-                t0 = time.perf_counter()
-                stack = bands.read(band_begin, band_end)
-                mask = mask_reader.read_rows(band_begin, band_end)[..., 0].reshape(-1) != 0 if mask_reader else None
-                timings["read_s"] += time.perf_counter() - t0
-                pending.append((band_begin, band_end, pool.submit(fit_one, stack, mask, band_begin, band_end)))
-                while len(pending) > workers:
-                    row_b, row_e, future = pending.popleft()
-                    store(row_b, row_e, *future.result())
-            while pending:
-                row_b, row_e, future = pending.popleft()
-                store(row_b, row_e, *future.result())
-        except BaseException:
-            for _, _, future in pending:
-                future.cancel()
-            raise
-        finally:
-            bands.close()
-            if mask_reader:
-                mask_reader.close()
+    try:
+        if not overlap:
+            for band_begin, band_end, stack, mask in read_bands():
+                store(band_begin, band_end, *fit_one(stack, mask, band_begin, band_end))
+        else:
+            # The main thread decodes band k + 1 while worker threads fit earlier bands
+            # (NumPy releases the GIL in its kernels); at most ``workers`` + 1 bands live.
+            with concurrent.futures.ThreadPoolExecutor(workers) as pool:
+                try:
+                    for band_begin, band_end, stack, mask in read_bands():
+                        pending.append((band_begin, band_end, pool.submit(fit_one, stack, mask, band_begin, band_end)))
+                        while len(pending) > workers:
+                            row_b, row_e, future = pending.popleft()
+                            store(row_b, row_e, *future.result())
+                    while pending:
+                        row_b, row_e, future = pending.popleft()
+                        store(row_b, row_e, *future.result())
+                except BaseException:
+                    for _, _, future in pending:
+                        future.cancel()
+                    raise
+    finally:
+        bands.close()
+        if mask_reader:
+            mask_reader.close()
+    return out, _row_stats(timings, irls_steps, refine_steps, bands)
+
+
+def _row_stats(timings, irls_steps, refine_steps, bands):
     irls_steps = np.concatenate(irls_steps)
     refine_steps = np.concatenate(refine_steps)
-    stats = {"timings": timings, "pixels": int(irls_steps.size),
-             "irls_steps_sum": float(irls_steps.sum()), "refine_steps_sum": float(refine_steps.sum()),
-             "saturated_samples": bands.saturated_pixels}
-    return out, stats
+    return {"timings": timings, "pixels": int(irls_steps.size),
+            "irls_steps_sum": float(irls_steps.sum()), "refine_steps_sum": float(refine_steps.sum()),
+            "saturated_samples": bands.saturated_pixels}
 
 
 def finish_fit(capture, out, stats, options, ring_count, maps_dir=None):
@@ -993,8 +1140,7 @@ def _fit_masked(signal, geom, ior, rings, options, mask):
                         np.full(pixels, FIT_DIFFUSE, np.int32), np.zeros(pixels, np.float32),
                         np.zeros(pixels, np.int32), np.zeros(pixels, np.int32))
     if mask.any():
-        pick = lambda a: a[mask] if a.shape[0] == pixels else a  # noqa: E731
-        sub = fit_band(signal[mask], OrbitGeometry(pick(geom.wi), pick(geom.wo)), ior, rings, options)
+        sub = fit_band(take_pixels(signal, mask), geom.subset(mask), ior, rings, options)
         for field in dataclasses.fields(BandResult):
             getattr(result, field.name)[mask] = getattr(sub, field.name)
     return result

@@ -24,16 +24,19 @@ def fresnel_dielectric(cos_theta, ior=DEFAULT_IOR):
 
     cos_theta: (...,) cosine of the incidence angle, clipped to [0, 1].
     """
-    c = np.clip(cos_theta, 0.0, 1.0)
+    c = np.asarray(cos_theta)
     scalar = c.ndim == 0
-    c = np.atleast_1d(c)
     # In place: this runs on every (pixel, light) of a fit.
+    c = np.maximum(np.atleast_1d(c), 0.0)
+    np.minimum(c, 1.0, out=c)
     cos_t = c * c
     cos_t -= 1.0
     cos_t *= 1.0 / (ior * ior)
     cos_t += 1.0                                   # 1 - sin^2(theta_t)
     np.sqrt(np.maximum(cos_t, 0.0, out=cos_t), out=cos_t)
-    a, b = c - ior * cos_t, c + ior * cos_t
+    b = ior * cos_t
+    a = c - b
+    b += c
     a /= b                                         # r_s
     a *= a
     b = ior * c

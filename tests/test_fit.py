@@ -4,7 +4,7 @@ import math
 import numpy as np
 import pytest
 
-from fitter import evaluate, fit, formats, rig, synth
+from fitter import evaluate, fit, formats, model, rig, synth
 from helpers import errors, run_fit, simulate_capture
 
 
@@ -167,3 +167,44 @@ def test_presets_have_their_figure():
     for maps in (curly, ribbon, oak):
         assert maps.highlight_width.std() > 0.01 and maps.fiber_color.std() > 0.005
     assert np.mean(oak.fiber_color.mean(-1) == 0) > 0.03    # matte patches
+
+
+def test_smooth_geometry_matches_the_exact_geometry(tmp_path):
+    """Point-light geometry from every 8th column, interpolated (fit.smooth_band_inputs),
+    equals the exact per-pixel geometry to float32 rounding: a pinhole camera and
+    a radiance capture, so the view direction and 1/d^2 scale vary too."""
+    simulate_capture(tmp_path / "cap", "oak", size=48, pixel_pitch_m=2e-5, camera="pinhole",
+                     camera_height_m=0.4, values="radiance", intensity=0.05)
+    capture = formats.load_capture(tmp_path / "cap")
+    assert fit.smooth_stride(capture) == 8
+    options = fit.FitOptions()
+    geom, scale, coat = fit.smooth_band_inputs(capture, 5, 13, options, scale=True)
+    exact, exact_scale = fit.band_geometry(capture, 5, 13)
+    s_in, s_out = exact.refracted(capture.ior)
+    np.testing.assert_allclose(geom.cache["s_in"], s_in, atol=1e-6)
+    np.testing.assert_allclose(geom.cache["s_out"], s_out, atol=1e-7)
+    np.testing.assert_allclose(geom.cache["t_io"], exact.transmittance(capture.ior), atol=1e-6)
+    np.testing.assert_allclose(scale, exact_scale, rtol=1e-5)
+    exact_coat = model.ggx_coat(exact.wi, exact.wo[:, None, :], capture.ior, options.coat_roughness)
+    np.testing.assert_allclose(coat, exact_coat, rtol=1e-3, atol=1e-9)
+    # A coarse pitch (2 mm under a 25 cm hoop) would interpolate too coarsely: exact geometry.
+    capture.pixel_pitch_m = 2e-3
+    assert fit.smooth_stride(capture) == 1 and fit.smooth_band_inputs(capture, 0, 8, options) is None
+
+
+def test_mask_gives_the_unmasked_fit_inside(tmp_path):
+    """Pixels are fitted independently: inside a mask the maps equal the unmasked fit
+    (48 pixels wide, so the masked pixels take a subset of the interpolated geometry)."""
+    simulate_capture(tmp_path / "cap", "walnut", size=48, noise=0.02)
+    whole, _ = run_fit(tmp_path / "cap", refine_iterations=2)
+    mask = np.zeros((48, 48), np.float32)
+    mask[5:30, 7:41] = 1
+    formats.write_image(tmp_path / "cap" / "mask.exr", mask, dtype="float")
+    doc = formats.load_capture(tmp_path / "cap")
+    doc.mask = "mask.exr"
+    formats.write_capture_json(doc, tmp_path / "cap")
+    masked, _ = run_fit(tmp_path / "cap", refine_iterations=2)
+    inside = mask > 0
+    for name in ("diffuse", "fiber_color"):
+        np.testing.assert_allclose(getattr(masked, name)[inside], getattr(whole, name)[inside], rtol=1e-4, atol=1e-6)
+    assert np.all(masked.diffuse[~inside] == 0)

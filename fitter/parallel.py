@@ -1,0 +1,163 @@
+"""Fits in worker processes on one machine: each worker reads and fits whole tiles of row bands.
+
+Threads in one process share the GIL: with the main thread decoding images
+and two threads fitting on 2 cores, every thread waits on the others and a
+1024 x 1024 x 100 ``fit --fast`` ran about 1.5x slower than with two worker
+processes, each decoding and fitting its own tiles one band after the other
+(``tests/bench/fit_speed.py``). The tiles are whole bands of the single-process
+band partition (:func:`fitter.fit.band_rows`, from row 0), so every band sees
+the same pixels as in a one-process fit and the maps are identical; the
+parent puts the tiles together and runs the same whole-image finish.
+
+Workers are started with ``spawn`` (safe beside OpenBLAS and OpenImageIO
+threads) and use one BLAS thread each. Progress comes back per band through a
+queue; a cancelling progress callback stops every worker at its next band.
+Inside Blender the fitter keeps to threads (see :func:`worker_count`).
+"""
+from __future__ import annotations
+
+import concurrent.futures
+import contextlib
+import dataclasses
+import math
+import multiprocessing
+import os
+import queue as queue_module
+import sys
+import types
+from pathlib import Path
+
+from . import fit, formats
+from .progress import Cancelled, null_progress
+
+MIN_PIXELS = 1 << 18          # smaller captures fit in one process (starting workers costs ~0.5 s)
+_worker = {}
+
+
+def tiles(capture, options, tile_bands=None, workers=1, per_worker=4):
+    """[(row_begin, row_end)] of whole bands; by default about ``per_worker`` tiles per worker."""
+    rows = fit.band_rows(capture, options)
+    bands = math.ceil(capture.height / rows)
+    per_tile = tile_bands or max(1, math.ceil(bands / max(per_worker * workers, 1)))
+    return [(b * rows, min(capture.height, (b + per_tile) * rows)) for b in range(0, bands, per_tile)]
+
+
+def worker_count(capture, options):
+    """Worker processes for a fit: ``options.processes`` if set, else one per core for
+    captures of a quarter megapixel or more, but none (threads only) inside Blender,
+    whose executable is not a plain Python interpreter."""
+    if options.processes:
+        return max(1, options.processes)
+    cores = os.cpu_count() or 1
+    if cores < 2 or capture.width * capture.height < MIN_PIXELS or "bpy" in sys.modules:
+        return 1
+    return min(cores, 8)
+
+
+def peak_rss_mb():
+    """This process's peak resident memory (VmHWM) in MB, or 0 where /proc is missing."""
+    try:
+        with open("/proc/self/status") as status:
+            for line in status:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) / 1024
+    except OSError:
+        pass
+    return 0.0
+
+
+def _start_worker(messages, cancel):
+    _worker.update(messages=messages, cancel=cancel)
+
+
+def _fit_tile(folder, row_begin, row_end, options):
+    messages, cancel = _worker["messages"], _worker["cancel"]
+
+    def progress(done, total, label=None):
+        if cancel.is_set():
+            raise Cancelled("fit cancelled")
+        messages.put((row_begin, done))             # rows of this tile fitted so far
+
+    maps, stats = fit.fit_rows(formats.load_capture(folder), row_begin, row_end, options, progress, overlap=False)
+    stats["peak_rss_mb"] = peak_rss_mb()
+    return row_begin, row_end, maps, stats
+
+
+def fit_rows_in_processes(capture, options, workers, progress=null_progress):
+    """Like :func:`fitter.fit.fit_rows` over the whole capture, in ``workers`` processes.
+
+    Returns (maps, stats) as fit_rows does; stats["timings"] read_s and fit_s
+    are summed over workers (CPU seconds, not wall time) and
+    stats["report_extra"]["parallel"] tells the processes, tiles and the sum
+    of the workers' peak memory.
+    """
+    parts = tiles(capture, options, workers=workers, per_worker=8)
+    folder = str(Path(capture.folder).resolve())
+    options = dataclasses.replace(options, threads=1, processes=1)
+    context = multiprocessing.get_context("spawn")
+    messages, cancel = context.Queue(), context.Event()
+    out = fit.empty_maps(capture.height, capture.width)
+    stats = {"timings": {"read_s": 0.0, "fit_s": 0.0}, "pixels": 0, "irls_steps_sum": 0.0,
+             "refine_steps_sum": 0.0, "saturated_samples": 0}
+    worker_peaks = []
+    rows_done = {}                 # tile start -> rows of it fitted so far
+    saved = os.environ.get("OPENBLAS_NUM_THREADS")
+    os.environ["OPENBLAS_NUM_THREADS"] = "1"      # inherited by the spawned workers only
+    try:
+        pool = concurrent.futures.ProcessPoolExecutor(workers, mp_context=context, initializer=_start_worker,
+                                                      initargs=(messages, cancel))
+    finally:
+        if saved is None:
+            os.environ.pop("OPENBLAS_NUM_THREADS", None)
+        else:
+            os.environ["OPENBLAS_NUM_THREADS"] = saved
+    try:
+        with _bare_main():
+            pending = {pool.submit(_fit_tile, folder, r0, r1, options) for r0, r1 in parts}
+        while pending:
+            finished, pending = concurrent.futures.wait(pending, timeout=0.1,
+                                                        return_when=concurrent.futures.FIRST_COMPLETED)
+            _drain(messages, rows_done)
+            for future in finished:
+                r0, r1, maps, part = future.result()        # a worker's error is raised here
+                for name, array in maps.items():
+                    out[name][r0:r1] = array
+                for key in ("pixels", "irls_steps_sum", "refine_steps_sum", "saturated_samples"):
+                    stats[key] += part[key]
+                for key, value in part["timings"].items():
+                    stats["timings"][key] += value
+                worker_peaks.append(part["peak_rss_mb"])
+                rows_done[r0] = r1 - r0
+            progress(min(capture.height, sum(rows_done.values())), capture.height, "fit")
+    except BaseException:
+        cancel.set()
+        pool.shutdown(wait=True, cancel_futures=True)
+        raise
+    pool.shutdown(wait=True)
+    stats["report_extra"] = {"parallel": {"processes": workers, "tiles": len(parts),
+                                          "worker_peak_rss_mb_max": round(max(worker_peaks), 1)}}
+    return out, stats
+
+
+@contextlib.contextmanager
+def _bare_main():
+    """Hide the caller's main module while workers start: ``spawn`` would re-run a
+    script in each worker (and one without ``if __name__ == "__main__"`` would fit
+    again there). The workers need only fitter, which they import by name."""
+    main = sys.modules.get("__main__")
+    sys.modules["__main__"] = types.ModuleType("__main__")
+    try:
+        yield
+    finally:
+        if main is not None:
+            sys.modules["__main__"] = main
+
+
+def _drain(messages, rows_done):
+    """Per-band progress messages (tile start, rows of it done) into rows_done."""
+    while True:
+        try:
+            tile, done = messages.get_nowait()
+        except queue_module.Empty:
+            return
+        rows_done[tile] = max(rows_done.get(tile, 0), done)

@@ -1,0 +1,77 @@
+"""Fits in worker processes (fitter.parallel): the same maps as one process, errors
+and cancellation from inside a worker, and when the fitter chooses processes."""
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fitter import fit, formats, parallel
+from fitter.progress import Cancelled
+from helpers import simulate_capture
+
+ROOT = Path(__file__).resolve().parents[1]
+OPTIONS = dict(chunk_pixels=96)           # 4-row bands of a 24-pixel-wide capture: 6 bands, 6 tiles
+
+
+@pytest.fixture(scope="module")
+def capture(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("parallel") / "cap"
+    simulate_capture(folder, "maple", size=24)
+    return folder
+
+
+def test_processes_give_the_one_process_maps(capture, tmp_path):
+    fit.fit_capture(capture, tmp_path / "single", fit.thesis_options(processes=1, **OPTIONS))
+    single = formats.load_maps(tmp_path / "single")             # both through the same EXR writer
+    # Through the command line: `python -m fitter` has no __main__ guard, which the
+    # spawned workers must not re-run (fitter.parallel hides it while they start).
+    proc = subprocess.run([sys.executable, "-m", "fitter", "fit", str(capture), "-o", str(tmp_path / "maps"),
+                           "--fast", "--processes", "2", "--chunk-pixels", "96", "-q"],
+                          cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    maps = formats.load_maps(tmp_path / "maps")
+    for name in formats.MAP_NAMES:
+        np.testing.assert_array_equal(getattr(maps, name), getattr(single, name))
+    report = json.loads((tmp_path / "maps" / "report.json").read_text())
+    assert report["parallel"]["processes"] == 2 and report["parallel"]["tiles"] == 6
+    assert report["parallel"]["worker_peak_rss_mb_max"] > 0
+
+
+def test_worker_error_names_the_file_and_writes_nothing(capture, tmp_path):
+    broken = tmp_path / "broken"
+    broken.mkdir()
+    for path in capture.iterdir():
+        if path.is_file():
+            (broken / path.name).write_bytes(path.read_bytes())
+    doc = json.loads((broken / "capture.json").read_text())
+    (broken / doc["lights"][3]["file"]).write_bytes(b"not an exr" * 20)
+    with pytest.raises(formats.FormatError, match=r"orbit_003\.exr: cannot read image"):
+        fit.fit_capture(broken, tmp_path / "maps", fit.thesis_options(processes=2, **OPTIONS))
+    assert not (tmp_path / "maps").exists()
+
+
+def test_cancelling_stops_the_workers_and_writes_nothing(capture, tmp_path):
+    calls = []
+
+    def progress(done, total, label=None):
+        calls.append(done)
+        raise Cancelled("stop")
+
+    with pytest.raises(Cancelled):
+        fit.fit_capture(capture, tmp_path / "maps", fit.thesis_options(processes=2, **OPTIONS), progress=progress)
+    assert calls and not (tmp_path / "maps").exists()
+
+
+def test_worker_count_rules(capture, monkeypatch):
+    loaded = formats.load_capture(capture)
+    monkeypatch.delitem(sys.modules, "bpy", raising=False)                     # other tests may import it
+    assert parallel.worker_count(loaded, fit.FitOptions(processes=3)) == 3
+    assert parallel.worker_count(loaded, fit.FitOptions()) == 1                 # 24 x 24: below a quarter megapixel
+    loaded.width = loaded.height = 1024
+    monkeypatch.setattr(parallel.os, "cpu_count", lambda: 2)
+    assert parallel.worker_count(loaded, fit.FitOptions()) == 2
+    monkeypatch.setitem(sys.modules, "bpy", object())                             # inside Blender: threads
+    assert parallel.worker_count(loaded, fit.FitOptions()) == 1

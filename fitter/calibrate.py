@@ -76,19 +76,24 @@ class BandSource:
             value = np.where(white > 0, value * gain / np.maximum(white, 1e-30), 0.0).astype(np.float32)
         return value
 
-    def read(self, row_begin, row_end, out=None):
-        """(rows, width, n, 3) float32 of every light (a view of colour planes, see below)."""
-        width = self.capture.width
-        if out is None:
-            # Stored as three colour planes (each light's channel c at [..., c] is one
-            # contiguous (rows, width, n) block): the fitter works per channel.
-            out = np.empty((3, row_end - row_begin, width, len(self.samples)), np.float32).transpose(1, 2, 3, 0)
-        if self.plain:
-            for index, reader in enumerate(self.samples):
-                out[:, :, index, :] = reader.read_rows(row_begin, row_end)
-            return out
-        for index in range(len(self.samples)):
-            out[:, :, index, :] = self.read_light(index, row_begin, row_end)
+    def read(self, row_begin, row_end):
+        """(rows, width, n, 3) float32 of every light, a view of three colour planes
+        (each channel's (rows, width, n) block is contiguous: the fitter works per channel)."""
+        width, n = self.capture.width, len(self.samples)
+        pixels = (row_end - row_begin) * width
+        by_light = np.empty((n, pixels, 3), np.float32)
+        for index in range(n):
+            if self.plain:
+                by_light[index] = self.samples[index].read_rows(row_begin, row_end).reshape(-1, 3)
+            else:
+                by_light[index] = self.read_light(index, row_begin, row_end).reshape(-1, 3)
+        # Light-major to colour planes, in blocks of pixels that stay in cache.
+        planes = np.empty((3, pixels, n), np.float32)
+        for start in range(0, pixels, 128):
+            block = by_light[:, start:start + 128]
+            for c in range(3):
+                planes[c, start:start + 128] = block[:, :, c].T
+        out = planes.reshape(3, row_end - row_begin, width, n).transpose(1, 2, 3, 0)
         if self.matrix is not None:
             out[:] = out @ self.matrix.T.astype(np.float32)
         return out

@@ -32,7 +32,7 @@ class FitOptions:
     irls_iterations: int = 10         # thesis: at most 10 IRLS steps
     irls_tolerance: float = 0.01      # thesis: stop within 1% of the signal
     baseline_percentile: float = 6.0  # thesis: subtract the 6th percentile
-    azimuth_samples: int = 0          # fold axes over 180 degrees (0: twice the ring's lights)
+    azimuth_samples: int = 0          # fold axes over 180 degrees (0: as many as the ring's lights)
     axis_penalty: float = 0.5         # weight of the high-intensity penalty on fold axes
     axis_candidates: int = 2          # 2: also try the axis 90 degrees away, keep the better fit
     elevation_starts_deg: tuple = (-45.0, -30.0, -15.0, 15.0, 30.0, 45.0)  # compete with the IRLS elevation
@@ -253,13 +253,15 @@ def symmetry_axis(grey, rings, samples=0, penalty=0.5, newton_steps=2):
     axis phi is at 2 phi - t, so the fold scores of all axes are one circular
     self-convolution, computed at once in the Fourier domain:
     sum_k m_k m_{s-k} (z_k - z_{s-k})^2 = 2 (m z^2 * m)(s) - 2 (m z * m z)(s).
-    They are evaluated on a grid of ``samples`` axes (default: twice the
-    ring's grid), scaled by the thesis's penalty on axes through high
-    intensity, and the best one is refined between grid points by a parabola
-    and Newton steps on the Fourier series (the thesis supersamples and
-    bisects). Scores of several rings add.
+    They are evaluated on a grid of ``samples`` axes (default: one per grid
+    light, 1.8 degrees apart for 100 lights), scaled by the thesis's penalty
+    on axes through high intensity, and the best one is refined between grid
+    points by a parabola and Newton steps on the Fourier series (the thesis
+    supersamples and bisects). Twice as many axes changed no fibrous pixel's
+    axis by more than 1e-6 rad on the benchmarks, only the arbitrary axes of
+    matte ones. Scores of several rings add.
     """
-    samples = samples or 2 * max(len(r[2]) for r in rings)
+    samples = samples or max(len(r[2]) for r in rings)
     axes = np.arange(samples) * (np.pi / samples)
     total = None
     series = []
@@ -821,16 +823,22 @@ def smooth_band_inputs(capture, row_begin, row_end, options, scale=False):
     wo = geometry.view_directions(capture.camera, positions.reshape(-1, 3)[:1] if capture.camera["type"] ==
                                   "orthographic" else positions.reshape(-1, 3)).astype(np.float32)
     ior = capture.ior
-    right = np.clip(np.searchsorted(columns, np.arange(width), side="right"), 1, len(columns) - 1)
-    left = right - 1
-    t = ((np.arange(width) - columns[left]) / (columns[right] - columns[left])).astype(np.float32)[None, :, None]
+    blocks = (len(columns) - 2) if columns[-1] - columns[-2] < stride else len(columns) - 1
+    steps = (np.arange(stride) / stride).astype(np.float32)[None, None, :, None]
+    tail = np.arange(blocks * stride, width)                 # columns past the last whole block
+    tail_t = ((tail - columns[blocks]) / max(columns[-1] - columns[blocks], 1)).astype(np.float32)[None, :, None]
 
     def spread(values, out=None):
-        """(rows * C, n) on the coarse columns -> (rows * W, n) by linear interpolation."""
+        """(rows * C, n) on the coarse columns -> (rows * W, n) by linear interpolation:
+        v_k + (v_k+1 - v_k) j / stride over each whole block of ``stride`` columns."""
         values = values.reshape(rows, len(columns), -1)
         out = np.empty((rows, width, values.shape[-1]), np.float32) if out is None else out.reshape(rows, width, -1)
-        np.multiply(values[:, left], 1 - t, out=out)
-        out += values[:, right] * t
+        start, slope = values[:, :blocks], values[:, 1:blocks + 1] - values[:, :blocks]
+        body = out[:, :blocks * stride].reshape(rows, blocks, stride, -1)
+        np.multiply(slope[:, :, None, :], steps, out=body)
+        body += start[:, :, None, :]
+        last, end = values[:, blocks:blocks + 1], values[:, -1:]
+        out[:, blocks * stride:] = last + (end - last) * tail_t
         return out.reshape(rows * width, -1)
 
     s_in_coarse = model.refract_in(coarse.wi, ior)

@@ -522,7 +522,9 @@ class WOODSCAN_OT_fit(bpy.types.Operator, _LongOperator):
                 "options": fit.thesis_options() if iterations == 0 else fit.FitOptions(refine_iterations=iterations)}
 
     def _fit(self, params, progress):
-        return fit.fit_capture(params["capture"], params["maps_dir"], params["options"], progress=progress)
+        # The maps go to the folder band by band: Blender's memory stays that of a band.
+        return fit.fit_capture(params["capture"], params["maps_dir"], params["options"], progress=progress,
+                               keep_maps=False)
 
     def start(self, context, params):
         return _ThreadJob(lambda progress: self._fit(params, progress))

@@ -105,7 +105,8 @@ def cmd_fit(args):
                                                         scheduler=args.scheduler, workers=args.workers,
                                                         progress=Bar("fit", args.quiet))
     else:
-        _, report = fit.fit_capture(args.capture, args.output, fit_options(args), progress=Bar("fit", args.quiet))
+        _, report = fit.fit_capture(args.capture, args.output, fit_options(args), progress=Bar("fit", args.quiet),
+                                    keep_maps=False)
     cases = ", ".join(f"{k} {100 * v:.1f}%" for k, v in report["fit_cases"].items())
     _say(args, f"wrote {args.output}: {report['width']} x {report['height']} in {report['timings']['total_s']:.1f} s "
                f"({report['pixels_per_second']:.0f} px/s, read {report['timings']['read_s']:.1f} s); {cases}")

@@ -13,7 +13,7 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-from . import fit, formats
+from . import fit, formats, output
 from .parallel import tiles
 from .progress import null_progress
 
@@ -53,14 +53,13 @@ def fit_capture_distributed(capture_dir, maps_dir=None, options=None, scheduler=
         parts = tiles(capture, options, tile_bands, count)
         folder = str(Path(capture.folder).resolve())
         futures = [client.submit(_fit_tile, folder, r0, r1, options, pure=False) for r0, r1 in parts]
-        out = fit.empty_maps(capture.height, capture.width)
+        sink = output.MemorySink(capture.height, capture.width)
         stats = {"timings": {"read_s": 0.0, "fit_s": 0.0}, "pixels": 0, "irls_steps_sum": 0.0,
                  "refine_steps_sum": 0.0, "saturated_samples": 0}
         done = 0
         for future in distributed.as_completed(futures):
             r0, r1, maps, part = future.result()
-            for name, array in maps.items():
-                out[name][r0:r1] = array
+            sink.store(r0, maps)
             for key in ("pixels", "irls_steps_sum", "refine_steps_sum", "saturated_samples"):
                 stats[key] += part[key]
             for key, value in part["timings"].items():
@@ -74,4 +73,4 @@ def fit_capture_distributed(capture_dir, maps_dir=None, options=None, scheduler=
             cluster.close()
     stats["timings"]["total_s"] = time.perf_counter() - start
     stats["report_extra"] = {"distributed": {"tiles": len(parts), "workers": count}}
-    return fit.finish_fit(capture, out, stats, options, len(rings), maps_dir)
+    return sink.finish(capture, stats, options, len(rings), maps_dir)

@@ -10,7 +10,6 @@ from __future__ import annotations
 import collections
 import concurrent.futures
 import dataclasses
-import json
 import os
 import math
 import time
@@ -867,24 +866,41 @@ def prepare_rings(capture):
     return rings
 
 
-def fit_capture(capture_dir, maps_dir=None, options=None, progress=null_progress):
+def fit_capture(capture_dir, maps_dir=None, options=None, progress=null_progress, keep_maps=True):
     """Fit a capture folder; write the maps folder atomically if ``maps_dir`` is given.
 
-    Returns (WoodMaps, report dict). ``progress(done, total, label)`` is called
-    once per row band and may raise progress.Cancelled.
+    Returns (WoodMaps, report dict). With a ``maps_dir`` and ``keep_maps=False``
+    the maps are streamed to the folder band by band (fitter.output.StreamSink:
+    memory bounded by the band, not the image) and (None, report) is returned.
+    ``progress(done, total, label)`` is called once per row band and may raise
+    progress.Cancelled.
     """
+    from . import output, parallel
     options = options or FitOptions()
     start = time.perf_counter()
     capture = capture_dir if isinstance(capture_dir, formats.Capture) else formats.load_capture(capture_dir)
     rings = prepare_rings(capture)
-    from . import parallel
     workers = parallel.worker_count(capture, options)
-    if workers > 1:
-        out, stats = parallel.fit_rows_in_processes(capture, options, workers, progress)
-    else:
-        out, stats = fit_rows(capture, 0, capture.height, options, progress, rings)
-    stats["timings"]["total_s"] = time.perf_counter() - start
-    return finish_fit(capture, out, stats, options, len(rings), maps_dir)
+
+    def run(sink):
+        if workers > 1:
+            stats = parallel.fit_rows_in_processes(capture, options, workers, progress, sink)
+        else:
+            stats = fit_rows(capture, 0, capture.height, options, progress, rings, sink=sink)[1]
+        stats["timings"]["total_s"] = time.perf_counter() - start
+        return stats
+
+    if maps_dir is None or keep_maps:
+        sink = output.MemorySink(capture.height, capture.width)
+        return sink.finish(capture, run(sink), options, len(rings), maps_dir)
+    with formats.atomic_folder(maps_dir) as staging:
+        sink = output.StreamSink(staging, capture.height, capture.width, options.fill_matte)
+        try:
+            stats = run(sink)
+        except BaseException:
+            sink.close()
+            raise
+        return None, sink.finish(capture, stats, options, len(rings))
 
 
 def band_rows(capture, options):
@@ -892,18 +908,13 @@ def band_rows(capture, options):
     return max(1, min(capture.height, options.chunk_pixels // capture.width))
 
 
-def empty_maps(height, width):
-    """The zeroed output arrays of :func:`fit_rows`: name -> (height, width[, 3]) float32."""
-    out = {name: np.zeros((height, width, 3), np.float32) for name in ("diffuse", "fiber_color", "fiber_direction")}
-    out.update({name: np.zeros((height, width), np.float32) for name in ("highlight_width", "fit_case", "fit_error")})
-    return out
-
-
-def fit_rows(capture, row_begin, row_end, options=None, progress=null_progress, rings=None, overlap=True):
+def fit_rows(capture, row_begin, row_end, options=None, progress=null_progress, rings=None, overlap=True, sink=None):
     """Fit rows [row_begin, row_end) of a capture (bands of :func:`band_rows` from ``row_begin``).
 
-    Returns (maps: name -> (rows, width[, 3]) float32, stats: per-pixel step
-    sums and counts, timings, saturated samples). The tile-parallel fits
+    Each band's maps go to ``sink.store(band_begin, maps)`` (fitter.output);
+    without a sink they are kept whole. Returns (maps: name -> (rows, width[,
+    3]) float32, or None with a sink; stats: per-pixel step sums and counts,
+    timings, saturated samples). The tile-parallel fits
     (fitter.parallel, fitter.distributed) call it per tile, in one thread
     (``overlap=False``: read a band, fit it, read the next); otherwise the
     main thread reads while ``options.threads`` threads fit.
@@ -915,8 +926,10 @@ def fit_rows(capture, row_begin, row_end, options=None, progress=null_progress, 
     width, n = capture.width, len(capture.lights)
     rows_per_band = band_rows(capture, options)
     height = row_end - row_begin
-    out = empty_maps(height, width)
-    irls_steps, refine_steps = [], []
+    from . import output
+    keep = sink is None
+    sink = output.MemorySink(height, width, row_begin) if keep else sink
+    steps = {"pixels": 0, "irls_steps_sum": 0.0, "refine_steps_sum": 0.0}   # running sums, not per pixel
 
     def fit_one(stack, mask, band_begin, band_end):
         t0 = time.perf_counter()
@@ -936,16 +949,17 @@ def fit_rows(capture, row_begin, row_end, options=None, progress=null_progress, 
         return _fit_masked(signal, geom, capture.ior, rings, options, mask), time.perf_counter() - t0
 
     def store(band_begin, band_end, band, seconds):
-        rows = slice(band_begin - row_begin, band_end - row_begin)
         shape = (band_end - band_begin, width)
-        out["diffuse"][rows] = band.diffuse.reshape(shape + (3,))
-        out["fiber_color"][rows] = band.fiber_color.reshape(shape + (3,))
-        out["fiber_direction"][rows] = model.canonical_axis(model.fiber_axis(band.azimuth, band.elevation)).reshape(shape + (3,))
-        out["highlight_width"][rows] = np.exp(band.log_beta).reshape(shape)
-        out["fit_case"][rows] = band.fit_case.reshape(shape)
-        out["fit_error"][rows] = band.fit_error.reshape(shape)
-        irls_steps.append(band.irls_steps)
-        refine_steps.append(band.refine_steps)
+        axis = model.canonical_axis(model.fiber_axis(band.azimuth, band.elevation))
+        sink.store(band_begin, {"diffuse": band.diffuse.reshape(shape + (3,)),
+                                "fiber_color": band.fiber_color.reshape(shape + (3,)),
+                                "fiber_direction": axis.reshape(shape + (3,)).astype(np.float32),
+                                "highlight_width": np.exp(band.log_beta).reshape(shape).astype(np.float32),
+                                "fit_case": band.fit_case.reshape(shape).astype(np.float32),
+                                "fit_error": band.fit_error.reshape(shape)})
+        steps["pixels"] += int(band.irls_steps.size)
+        steps["irls_steps_sum"] += float(band.irls_steps.sum())
+        steps["refine_steps_sum"] += float(band.refine_steps.sum())
         timings["fit_s"] += seconds
         progress(band_end - row_begin, height, "fit")
 
@@ -993,117 +1007,7 @@ def fit_rows(capture, row_begin, row_end, options=None, progress=null_progress, 
         bands.close()
         if mask_reader:
             mask_reader.close()
-    return out, _row_stats(timings, irls_steps, refine_steps, bands)
-
-
-def _row_stats(timings, irls_steps, refine_steps, bands):
-    irls_steps = np.concatenate(irls_steps)
-    refine_steps = np.concatenate(refine_steps)
-    return {"timings": timings, "pixels": int(irls_steps.size),
-            "irls_steps_sum": float(irls_steps.sum()), "refine_steps_sum": float(refine_steps.sum()),
-            "saturated_samples": bands.saturated_pixels}
-
-
-def finish_fit(capture, out, stats, options, ring_count, maps_dir=None):
-    """Maps and report of a whole fitted capture (``out``: full-size arrays of :func:`fit_rows`)."""
-    width, height = capture.width, capture.height
-    timings = stats["timings"]
-    fit_case, fit_error = out["fit_case"], out["fit_error"]
-    report = {
-        "capture": str(capture.folder), "width": width, "height": height, "lights": len(capture.lights),
-        "rings": ring_count, "values": capture.values, "camera": capture.camera["type"],
-        "calibration": {"brackets": any(light.exposures for light in capture.lights),
-                        "white_reference": capture.white_reference is not None,
-                        "color": sorted(capture.color) if capture.color else None,
-                        "saturated_samples": stats["saturated_samples"]},
-        "method": "thesis" if options.refine_iterations == 0 else "thesis+lm",
-        "timings": {k: round(v, 4) for k, v in timings.items()},
-        "pixels_per_second": round(width * height / max(timings["total_s"], 1e-9), 1),
-        "irls_steps_mean": stats["irls_steps_sum"] / max(stats["pixels"], 1),
-        "refine_iterations": options.refine_iterations,
-        "refine_accepted_steps_mean": stats["refine_steps_sum"] / max(stats["pixels"], 1),
-        "fit_cases": {name: float(np.mean(fit_case == code)) for code, name in FIT_CASE_NAMES.items()},
-        "fit_error_percentiles": {f"p{p}": float(np.percentile(fit_error, p)) for p in (50, 90, 95, 99)},
-    }
-    report.update(stats.get("report_extra", {}))
-    if options.fill_matte:
-        fill_unobserved(out["fiber_direction"], out["highlight_width"], fit_case != FIT_DIFFUSE)
-    maps = formats.WoodMaps(out["diffuse"], out["fiber_color"], out["fiber_direction"], out["highlight_width"],
-                            capture.pixel_pitch_m, capture.ior,
-                            extra={"fit_case": fit_case, "fit_error": fit_error},
-                            info={"fit_report": "report.json"})
-    if maps_dir is not None:
-        def write_report(folder):
-            (folder / "report.json").write_text(json.dumps(report, indent=1) + "\n")
-        formats.write_maps(maps, maps_dir, previews=True, extra_files={"report": write_report})
-    return maps, report
-
-
-def _box_sum(values, radius):
-    """Sum over a (2 radius + 1)^2 window, zero outside: (H, W, ...) -> same shape."""
-    def along(a, axis):
-        pad = [(0, 0)] * a.ndim
-        pad[axis] = (radius + 1, radius)
-        c = np.cumsum(np.pad(a, pad), axis=axis)
-        n = a.shape[axis]
-        return np.take(c, np.arange(2 * radius + 1, 2 * radius + 1 + n), axis=axis) - np.take(c, np.arange(n), axis=axis)
-    return along(along(values, 0), 1)
-
-
-def _block_sum(values, stride):
-    """Sums over stride x stride blocks (edges padded with zeros): (H, W) -> (ceil(H/s), ceil(W/s))."""
-    if stride == 1:
-        return values
-    h, w = values.shape
-    padded = np.zeros((-(-h // stride) * stride, -(-w // stride) * stride), values.dtype)
-    padded[:h, :w] = values
-    return padded.reshape(padded.shape[0] // stride, stride, padded.shape[1] // stride, stride).sum(axis=(1, 3))
-
-
-def fill_unobserved(fiber_direction, highlight_width, observed, max_radius=256, work_pixels=1 << 18):
-    """Give pixels where the fiber is unobservable (matte wood: no highlight, so any
-    axis and width fit) the axis and width of their observed neighbours, in place.
-
-    fiber_direction: (H, W, 3); highlight_width: (H, W); observed: (H, W) bool.
-    Axes are averaged as u u^T (sign-free), widths in log space, over growing
-    windows until every pixel has observed neighbours. Large images are worked
-    on blocks of s x s pixels (s chosen so at most ``work_pixels`` blocks), so
-    the memory and time stay those of a quarter megapixel. Rendering is unchanged (their fiber
-    colour is ~0); the maps stay smooth for artists who add a sheen.
-    """
-    missing = ~observed
-    if not missing.any() or not observed.any():
-        return
-    height, width = observed.shape
-    stride = max(1, math.ceil(math.sqrt(height * width / work_pixels)))
-    weight = _block_sum(observed.astype(np.float32), stride)
-    pairs = [(0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)]      # the symmetric u u^T
-    features = []
-    for i, j in pairs:
-        component = fiber_direction[..., i].astype(np.float32) * fiber_direction[..., j]
-        features.append(_block_sum(np.where(observed, component, 0.0).astype(np.float32), stride))
-    log_width = np.log(highlight_width.astype(np.float32))
-    features.append(_block_sum(np.where(observed, log_width, 0.0).astype(np.float32), stride))
-    features = np.stack(features, axis=-1)                        # (h, w, 7) block sums
-    # Blocks with observed pixels keep their own mean; the others grow a window.
-    filled = np.where(weight[..., None] > 0, features / np.maximum(weight, 1e-30)[..., None], 0.0)
-    todo = weight == 0
-    radius = 1
-    while todo.any() and radius <= max_radius:
-        count = _box_sum(weight, radius)
-        ready = todo & (count > 0)
-        if ready.any():
-            filled[ready] = _box_sum(features, radius)[ready] / count[ready][:, None]
-            todo &= ~ready
-        radius *= 2
-    rows, cols = np.nonzero(missing)
-    block = filled[rows // stride, cols // stride]               # (m, 7)
-    t = np.empty((block.shape[0], 3, 3), np.float64)
-    for k, (i, j) in enumerate(pairs):
-        t[:, i, j] = t[:, j, i] = block[:, k]
-    axis = np.linalg.eigh(t)[1][..., -1]
-    fiber_direction[rows, cols] = model.canonical_axis(axis).astype(fiber_direction.dtype)
-    highlight_width[rows, cols] = np.exp(block[:, 6]).astype(highlight_width.dtype)
+    return (sink.maps if keep else None), {"timings": timings, **steps, "saturated_samples": bands.saturated_pixels}
 
 
 def _subtract_coat(signal, geom, ior, options, width, stride=8):

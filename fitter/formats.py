@@ -110,37 +110,72 @@ def read_image(path, channels=(("R", "G", "B"),), size=None):
         return reader.read_rows(0, reader.height)
 
 
+class ImageWriter:
+    """An image written in row bands, top to bottom: EXR (``dtype`` half or float) or
+    PNG/TIFF/JPEG (uint8, or uint16 with ``dtype="uint16"``, PNG and TIFF only).
+    Peak memory is the band, not the image."""
+
+    def __init__(self, path, width, height, channels, dtype="half", channel_names=None):
+        oiio = _oiio()
+        self.path = Path(path)
+        self.width, self.height, self.channels = width, height, channels
+        self.is_exr = self.path.suffix.lower() == ".exr"
+        if channel_names is None:
+            channel_names = {1: ("Y",), 3: ("R", "G", "B"), 4: ("R", "G", "B", "A")}[channels]
+        self.integer = "uint16" if dtype == "uint16" and not self.is_exr else "uint8"
+        spec = oiio.ImageSpec(width, height, channels, dtype if self.is_exr else self.integer)
+        spec.channelnames = tuple(channel_names)
+        if self.path.suffix.lower() == ".png":
+            spec.attribute("png:compressionLevel", 3)   # previews: fast zlib, files a little larger
+        if self.is_exr:
+            spec.attribute("compression", "zip")
+        elif self.path.suffix.lower() in (".tif", ".tiff"):
+            spec.attribute("tiff:RowsPerStrip", 16)     # small strips: band reads stay small
+        self._out = oiio.ImageOutput.create(str(self.path))
+        if self._out is None or not self._out.open(str(self.path), spec):
+            raise FormatError(f"{self.path}: cannot write image ({oiio.geterror().strip()})")
+        self.rows_written = 0
+
+    def write_rows(self, row_begin, pixels):
+        """Rows [row_begin, row_begin + len(pixels)) as (rows, width[, channels]); bands in order."""
+        pixels = np.asarray(pixels)
+        if pixels.ndim == 2:
+            pixels = pixels[..., None]
+        if row_begin != self.rows_written or pixels.shape[1:] != (self.width, self.channels):
+            raise ValueError(f"{self.path}: rows {row_begin}+ of shape {pixels.shape[1:]} do not follow "
+                             f"row {self.rows_written} of ({self.width}, {self.channels})")
+        if self.is_exr:
+            data = np.ascontiguousarray(pixels, dtype=np.float32)
+        else:
+            data = np.ascontiguousarray(pixels, dtype=np.uint16 if self.integer == "uint16" else np.uint8)
+        if not self._out.write_scanlines(row_begin, row_begin + len(data), 0, data):
+            raise FormatError(f"{self.path}: cannot write image ({self._out.geterror()})")
+        self.rows_written += len(data)
+
+    def close(self):
+        if self._out is not None:
+            out, self._out = self._out, None
+            if not out.close():
+                raise FormatError(f"{self.path}: cannot write image ({out.geterror()})")
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
 def write_image(path, pixels, channel_names=None, dtype="half"):
     """Write (height, width[, channels]) pixels as EXR (``dtype`` half or float) or PNG/TIFF/JPEG
     (uint8, or uint16 with ``dtype="uint16"`` or uint16 pixels, PNG and TIFF only)."""
-    oiio = _oiio()
     pixels = np.asarray(pixels)
     if pixels.ndim == 2:
         pixels = pixels[..., None]
     height, width, nchannels = pixels.shape
-    path = Path(path)
-    is_exr = path.suffix.lower() == ".exr"
-    if channel_names is None:
-        channel_names = {1: ("Y",), 3: ("R", "G", "B"), 4: ("R", "G", "B", "A")}[nchannels]
-    integer = "uint16" if (dtype == "uint16" or pixels.dtype == np.uint16) and not is_exr else "uint8"
-    spec = oiio.ImageSpec(width, height, nchannels, dtype if is_exr else integer)
-    spec.channelnames = tuple(channel_names)
-    if path.suffix.lower() == ".png":
-        spec.attribute("png:compressionLevel", 3)   # previews: fast zlib, files a little larger
-    if is_exr:
-        spec.attribute("compression", "zip")
-        data = np.ascontiguousarray(pixels, dtype=np.float32)
-    else:
-        if path.suffix.lower() in (".tif", ".tiff"):
-            spec.attribute("tiff:RowsPerStrip", 16)   # small strips: band reads stay small
-        data = np.ascontiguousarray(pixels, dtype=np.uint16 if integer == "uint16" else np.uint8)
-    out = oiio.ImageOutput.create(str(path))
-    if out is None or not out.open(str(path), spec):
-        raise FormatError(f"{path}: cannot write image ({oiio.geterror().strip()})")
-    ok = out.write_image(data)
-    out.close()
-    if not ok:
-        raise FormatError(f"{path}: cannot write image ({out.geterror()})")
+    if pixels.dtype == np.uint16 and Path(path).suffix.lower() != ".exr":
+        dtype = "uint16"
+    with ImageWriter(path, width, height, nchannels, dtype, channel_names) as writer:
+        writer.write_rows(0, pixels)
 
 
 # --------------------------------------------------------------------------- folders
@@ -521,6 +556,45 @@ class WoodMaps:
         return self.diffuse.shape[1]
 
 
+class MapsWriter:
+    """A maps folder (SPEC section 4) written in row bands into ``folder`` (a staging
+    folder: see :func:`atomic_folder`): ``write_rows(row_begin, maps)`` with name ->
+    (rows, width[, 3]) for the four maps and the ``extra`` names, then ``finish(info)``.
+    NaN or Inf in a band is an error."""
+
+    def __init__(self, folder, width, height, extra=(), pixel_pitch_m=1e-5, ior=1.55):
+        self.folder, self.width, self.height = Path(folder), width, height
+        self.pixel_pitch_m, self.ior = pixel_pitch_m, ior
+        self.names = tuple(MAP_NAMES) + tuple(name for name, _ in extra)
+        channels = {"diffuse": 3, "fiber_color": 3, "fiber_direction": 3, "highlight_width": 1, **dict(extra)}
+        self.writers = {}
+        try:
+            for name in self.names:
+                self.writers[name] = ImageWriter(self.folder / f"{name}.exr", width, height, channels[name], "float")
+        except BaseException:
+            self.close()
+            raise
+
+    def write_rows(self, row_begin, maps):
+        for name in MAP_NAMES:
+            if not np.isfinite(maps[name]).all():
+                raise FormatError(f"{self.folder}: refusing to write map {name!r} with NaN or Inf values")
+        for name in self.names:
+            self.writers[name].write_rows(row_begin, maps[name])
+
+    def close(self):
+        for writer in self.writers.values():
+            writer.close()
+
+    def finish(self, info=None):
+        self.close()
+        doc = {"format": MAPS_FORMAT, "version": FORMAT_VERSION, "width": self.width, "height": self.height,
+               "pixel_pitch_m": self.pixel_pitch_m, "ior": self.ior,
+               "maps": {name: f"{name}.exr" for name in self.names}}
+        doc.update(info or {})
+        (self.folder / "maps.json").write_text(json.dumps(doc, indent=1) + "\n")
+
+
 def write_maps(maps, folder, previews=True, extra_files=None):
     """Write a maps folder atomically. extra_files: name -> callable(staging_folder)."""
     for name in MAP_NAMES:
@@ -528,23 +602,18 @@ def write_maps(maps, folder, previews=True, extra_files=None):
         if not np.isfinite(array).all():
             raise FormatError(f"{folder}: refusing to write map {name!r} with NaN or Inf values")
     with atomic_folder(folder) as staging:
-        entries = {}
-        for name in MAP_NAMES:
-            write_image(staging / f"{name}.exr", getattr(maps, name), dtype="float")
-            entries[name] = f"{name}.exr"
-        for name, array in maps.extra.items():
-            write_image(staging / f"{name}.exr", array, dtype="float")
-            entries[name] = f"{name}.exr"
-        doc = {"format": MAPS_FORMAT, "version": FORMAT_VERSION,
-               "width": maps.width, "height": maps.height,
-               "pixel_pitch_m": maps.pixel_pitch_m, "ior": maps.ior, "maps": entries}
-        doc.update(maps.info)
-        (staging / "maps.json").write_text(json.dumps(doc, indent=1) + "\n")
+        extra = [(name, 1 if array.ndim == 2 else array.shape[-1]) for name, array in maps.extra.items()]
+        writer = MapsWriter(staging, maps.width, maps.height, extra, maps.pixel_pitch_m, maps.ior)
+        try:
+            writer.write_rows(0, {**{name: getattr(maps, name) for name in MAP_NAMES}, **maps.extra})
+        finally:
+            writer.close()
+        writer.finish(maps.info)
         if previews:
             from . import preview
             preview.write_previews(maps, staging / "preview")
-        for writer in (extra_files or {}).values():
-            writer(staging)
+        for write in (extra_files or {}).values():
+            write(staging)
     return Path(folder)
 
 

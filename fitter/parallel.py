@@ -28,17 +28,19 @@ import types
 from pathlib import Path
 
 from . import fit, formats
-from .progress import Cancelled, null_progress
+from .progress import Cancelled
 
 MIN_PIXELS = 1 << 18          # smaller captures fit in one process (starting workers costs ~0.5 s)
 _worker = {}
 
 
-def tiles(capture, options, tile_bands=None, workers=1, per_worker=4):
-    """[(row_begin, row_end)] of whole bands; by default about ``per_worker`` tiles per worker."""
+def tiles(capture, options, tile_bands=None, workers=1, per_worker=4, max_pixels=1 << 18):
+    """[(row_begin, row_end)] of whole bands; by default about ``per_worker`` tiles per
+    worker, each of at most ``max_pixels`` (a tile's maps travel back whole)."""
     rows = fit.band_rows(capture, options)
     bands = math.ceil(capture.height / rows)
-    per_tile = tile_bands or max(1, math.ceil(bands / max(per_worker * workers, 1)))
+    per_tile = tile_bands or max(1, min(math.ceil(bands / max(per_worker * workers, 1)),
+                                        max_pixels // (rows * capture.width)))
     return [(b * rows, min(capture.height, (b + per_tile) * rows)) for b in range(0, bands, per_tile)]
 
 
@@ -83,20 +85,20 @@ def _fit_tile(folder, row_begin, row_end, options):
     return row_begin, row_end, maps, stats
 
 
-def fit_rows_in_processes(capture, options, workers, progress=null_progress):
-    """Like :func:`fitter.fit.fit_rows` over the whole capture, in ``workers`` processes.
+def fit_rows_in_processes(capture, options, workers, progress, sink):
+    """Like :func:`fitter.fit.fit_rows` over the whole capture, in ``workers`` processes;
+    each finished tile goes to ``sink.store`` (fitter.output).
 
-    Returns (maps, stats) as fit_rows does; stats["timings"] read_s and fit_s
-    are summed over workers (CPU seconds, not wall time) and
-    stats["report_extra"]["parallel"] tells the processes, tiles and the sum
-    of the workers' peak memory.
+    Returns the stats as fit_rows does; stats["timings"] read_s and fit_s are
+    summed over workers (CPU seconds, not wall time) and
+    stats["report_extra"]["parallel"] tells the processes, tiles and the
+    largest peak memory of a worker.
     """
     parts = tiles(capture, options, workers=workers, per_worker=8)
     folder = str(Path(capture.folder).resolve())
     options = dataclasses.replace(options, threads=1, processes=1)
     context = multiprocessing.get_context("spawn")
     messages, cancel = context.Queue(), context.Event()
-    out = fit.empty_maps(capture.height, capture.width)
     stats = {"timings": {"read_s": 0.0, "fit_s": 0.0}, "pixels": 0, "irls_steps_sum": 0.0,
              "refine_steps_sum": 0.0, "saturated_samples": 0}
     worker_peaks = []
@@ -120,8 +122,7 @@ def fit_rows_in_processes(capture, options, workers, progress=null_progress):
             _drain(messages, rows_done)
             for future in finished:
                 r0, r1, maps, part = future.result()        # a worker's error is raised here
-                for name, array in maps.items():
-                    out[name][r0:r1] = array
+                sink.store(r0, maps)
                 for key in ("pixels", "irls_steps_sum", "refine_steps_sum", "saturated_samples"):
                     stats[key] += part[key]
                 for key, value in part["timings"].items():
@@ -136,7 +137,7 @@ def fit_rows_in_processes(capture, options, workers, progress=null_progress):
     pool.shutdown(wait=True)
     stats["report_extra"] = {"parallel": {"processes": workers, "tiles": len(parts),
                                           "worker_peak_rss_mb_max": round(max(worker_peaks), 1)}}
-    return out, stats
+    return stats
 
 
 @contextlib.contextmanager

@@ -73,14 +73,48 @@ def false_colour(values, lo, hi):
     return stops[i] * (1 - f) + stops[i + 1] * f
 
 
+def fiber_peak(fiber_color):
+    """The fiber colour that the preview maps near white: its 99th percentile (or 1)."""
+    return float(np.quantile(fiber_color, 0.99)) or 1.0
+
+
+class PreviewWriter:
+    """diffuse.png, fiber_color.png, fiber_direction.png, highlight_width.png in
+    ``folder``, written in row bands (``peak``: :func:`fiber_peak` of the whole map)."""
+
+    NAMES = ("diffuse", "fiber_color", "fiber_direction", "highlight_width")
+
+    def __init__(self, folder, width, height, peak):
+        self.folder = Path(folder)
+        self.folder.mkdir(parents=True, exist_ok=True)
+        self.peak = peak
+        self.writers = {}
+        try:
+            for name in self.NAMES:
+                self.writers[name] = formats.ImageWriter(self.folder / f"{name}.png", width, height, 3)
+        except BaseException:
+            self.close()
+            raise
+
+    def write_rows(self, row_begin, maps):
+        """maps: name -> (rows, width[, 3]) bands of the four maps."""
+        bands = {"diffuse": linear_to_srgb8(maps["diffuse"]),
+                 "fiber_color": linear_to_srgb8(maps["fiber_color"], 0.9 / self.peak),
+                 "fiber_direction": np.round(fiber_wheel(maps["fiber_direction"]) * 255).astype(np.uint8),
+                 "highlight_width": np.round(false_colour(maps["highlight_width"], 0.0, 0.35) * 255).astype(np.uint8)}
+        for name, band in bands.items():
+            self.writers[name].write_rows(row_begin, band)
+
+    def close(self):
+        for writer in self.writers.values():
+            writer.close()
+
+
 def write_previews(maps, folder):
     """Write diffuse.png, fiber_color.png, fiber_direction.png, highlight_width.png into ``folder``."""
-    folder = Path(folder)
-    folder.mkdir(parents=True, exist_ok=True)
-    fiber_peak = float(np.quantile(maps.fiber_color, 0.99)) or 1.0
-    formats.write_image(folder / "diffuse.png", linear_to_srgb8(maps.diffuse))
-    formats.write_image(folder / "fiber_color.png", linear_to_srgb8(maps.fiber_color, 0.9 / fiber_peak))
-    formats.write_image(folder / "fiber_direction.png", np.round(fiber_wheel(maps.fiber_direction) * 255).astype(np.uint8))
-    formats.write_image(folder / "highlight_width.png",
-                        np.round(false_colour(maps.highlight_width, 0.0, 0.35) * 255).astype(np.uint8))
-    return folder
+    writer = PreviewWriter(folder, maps.width, maps.height, fiber_peak(maps.fiber_color))
+    try:
+        writer.write_rows(0, {name: getattr(maps, name) for name in PreviewWriter.NAMES})
+    finally:
+        writer.close()
+    return Path(folder)

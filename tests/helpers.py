@@ -1,5 +1,5 @@
 """Shared helpers for the fitter tests: simulate a small capture and score a fit."""
-from fitter import evaluate, fit, rig, simulate, synth
+from fitter import evaluate, fit, formats, rig, simulate, synth
 
 
 def simulate_capture(folder, preset="oak", size=40, noise=0.02, seed=0, **rig_options):
@@ -19,3 +19,11 @@ def errors(fitted, truth):
 
 def run_fit(folder, **options):
     return fit.fit_capture(folder, None, fit.FitOptions(**options))
+
+
+def add_mask(folder, mask):
+    """Give a capture folder a mask image (SPEC section 3): fit only where mask != 0."""
+    formats.write_image(folder / "mask.exr", mask, dtype="float")
+    doc = formats.load_capture(folder)
+    doc.mask = "mask.exr"
+    formats.write_capture_json(doc, folder)

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from fitter import evaluate, fit, formats, model, rig, synth
-from helpers import errors, run_fit, simulate_capture
+from helpers import add_mask, errors, run_fit, simulate_capture
 
 
 def test_irls_recovers_a_gaussian():
@@ -130,10 +130,7 @@ def test_mask_limits_the_fit(tmp_path):
     simulate_capture(tmp_path / "cap", "oak", size=16, noise=0.0)
     mask = np.zeros((16, 16), np.float32)
     mask[4:12, 4:12] = 1
-    formats.write_image(tmp_path / "cap" / "mask.exr", mask, dtype="float")
-    doc = formats.load_capture(tmp_path / "cap")
-    doc.mask = "mask.exr"
-    formats.write_capture_json(doc, tmp_path / "cap")
+    add_mask(tmp_path / "cap", mask)
     maps, _ = run_fit(tmp_path / "cap")
     assert np.all(maps.diffuse[:4] == 0) and np.all(maps.diffuse[4:12, 4:12] > 0)
 
@@ -199,10 +196,7 @@ def test_mask_gives_the_unmasked_fit_inside(tmp_path):
     whole, _ = run_fit(tmp_path / "cap", refine_iterations=2)
     mask = np.zeros((48, 48), np.float32)
     mask[5:30, 7:41] = 1
-    formats.write_image(tmp_path / "cap" / "mask.exr", mask, dtype="float")
-    doc = formats.load_capture(tmp_path / "cap")
-    doc.mask = "mask.exr"
-    formats.write_capture_json(doc, tmp_path / "cap")
+    add_mask(tmp_path / "cap", mask)
     masked, _ = run_fit(tmp_path / "cap", refine_iterations=2)
     inside = mask > 0
     for name in ("diffuse", "fiber_color"):

@@ -16,6 +16,15 @@ ROOT = Path(__file__).resolve().parents[1]
 OPTIONS = dict(chunk_pixels=96)           # 4-row bands of a 24-pixel-wide capture: 6 bands, 6 tiles
 
 
+def copy_capture(capture, folder):
+    """A copy of a capture folder's files to break, and its capture.json document."""
+    folder.mkdir()
+    for path in capture.iterdir():
+        if path.is_file():
+            (folder / path.name).write_bytes(path.read_bytes())
+    return folder, json.loads((folder / "capture.json").read_text())
+
+
 @pytest.fixture(scope="module")
 def capture(tmp_path_factory):
     folder = tmp_path_factory.mktemp("parallel") / "cap"
@@ -41,12 +50,7 @@ def test_processes_give_the_one_process_maps(capture, tmp_path):
 
 
 def test_worker_error_names_the_file_and_writes_nothing(capture, tmp_path):
-    broken = tmp_path / "broken"
-    broken.mkdir()
-    for path in capture.iterdir():
-        if path.is_file():
-            (broken / path.name).write_bytes(path.read_bytes())
-    doc = json.loads((broken / "capture.json").read_text())
+    broken, doc = copy_capture(capture, tmp_path / "broken")
     (broken / doc["lights"][3]["file"]).write_bytes(b"not an exr" * 20)
     with pytest.raises(formats.FormatError, match=r"orbit_003\.exr: cannot read image"):
         fit.fit_capture(broken, tmp_path / "maps", fit.thesis_options(processes=2, **OPTIONS))
@@ -75,3 +79,36 @@ def test_worker_count_rules(capture, monkeypatch):
     assert parallel.worker_count(loaded, fit.FitOptions()) == 2
     monkeypatch.setitem(sys.modules, "bpy", object())                             # inside Blender: threads
     assert parallel.worker_count(loaded, fit.FitOptions()) == 1
+
+
+def test_streamed_folder_equals_the_in_memory_one(tmp_path):
+    """fit_capture(keep_maps=False) streams bands to disk (fitter.output.StreamSink), here
+    from worker tiles that finish in any order; the folder matches the in-memory fit's:
+    maps, matte fill, previews and report statistics."""
+    simulate_capture(tmp_path / "cap", "oak", size=40)                # oak has matte patches
+    options = dict(chunk_pixels=160)                                    # 4-row bands, 10 of them
+    memory, memory_report = fit.fit_capture(tmp_path / "cap", tmp_path / "memory", fit.FitOptions(processes=1, **options))
+    none, report = fit.fit_capture(tmp_path / "cap", tmp_path / "streamed", fit.FitOptions(processes=2, **options),
+                                   keep_maps=False)
+    assert none is None and (memory.extra["fit_case"] == fit.FIT_DIFFUSE).any()
+    streamed = formats.load_maps(tmp_path / "streamed")
+    written = formats.load_maps(tmp_path / "memory")
+    for name in formats.MAP_NAMES:
+        np.testing.assert_array_equal(getattr(streamed, name), getattr(written, name))
+    for name in ("fit_case", "fit_error"):
+        np.testing.assert_array_equal(formats.read_image(tmp_path / "streamed" / f"{name}.exr", (("Y",),)),
+                                      formats.read_image(tmp_path / "memory" / f"{name}.exr", (("Y",),)))
+    for png in ("diffuse", "fiber_color", "fiber_direction", "highlight_width"):
+        np.testing.assert_array_equal(formats.read_image(tmp_path / "streamed" / "preview" / f"{png}.png"),
+                                      formats.read_image(tmp_path / "memory" / "preview" / f"{png}.png"))
+    assert report["fit_cases"] == memory_report["fit_cases"]
+    assert report["fit_error_percentiles"] == memory_report["fit_error_percentiles"]
+    assert sorted(p.name for p in (tmp_path / "streamed").iterdir()) == sorted(p.name for p in (tmp_path / "memory").iterdir())
+
+
+def test_streamed_fit_with_bad_input_leaves_nothing(capture, tmp_path):
+    broken, doc = copy_capture(capture, tmp_path / "broken")
+    formats.write_image(broken / doc["lights"][7]["file"], np.full((24, 24, 3), np.nan, np.float32), dtype="float")
+    with pytest.raises(formats.FormatError, match=r"orbit_007\.exr: contains NaN"):
+        fit.fit_capture(broken, tmp_path / "maps", fit.thesis_options(processes=1, **OPTIONS), keep_maps=False)
+    assert not list(tmp_path.glob("*maps*")) and not list(tmp_path.glob(".maps*"))

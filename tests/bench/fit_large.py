@@ -5,9 +5,11 @@
 Simulates (cached under out/bench/large-*) a SIZE x SIZE capture with LIGHTS
 LEDs on the 60 degree ring, one light at a time (half EXR, or with
 ``--brackets N`` N 8-bit PNG exposures per light plus a white reference),
-then fits it. Each step runs in its own process and reports its own peak
+then fits it as ``fit -o`` does (worker processes, maps streamed to the
+folder). Each step runs in its own process and reports its own peak
 resident memory (VmHWM from /proc/self/status; ru_maxrss would be inherited
-across exec). Prints one JSON line per step.
+across exec), a fit its parent's plus each worker's. Prints one JSON line
+per step.
 
 ``--tile K`` builds the SIZE x SIZE capture from the simulated (SIZE/K)^2 one
 by repeating each image K x K (the simulator renders a 16 MP light in ~35 s on
@@ -40,10 +42,15 @@ if {step!r} == "simulate":
     extra = {{}}
 else:
     options = fit.thesis_options(fill_matte={fill}) if {fast} else fit.FitOptions(fill_matte={fill})
-    _, report = fit.fit_capture({capture!r}, None, options)
-    extra = {{"pixels_per_second": report["pixels_per_second"], "read_s": report["timings"]["read_s"]}}
+    _, report = fit.fit_capture({capture!r}, {output!r}, options, keep_maps=False)   # as `fit -o` does
+    workers = report.get("parallel", {{"processes": 0, "worker_peak_rss_mb_max": 0}})
+    extra = {{"pixels_per_second": report["pixels_per_second"], "read_s": report["timings"]["read_s"],
+              "processes": workers["processes"], "parent_peak_rss_mb": round(peak_rss_mb(), 1),
+              "worker_peak_rss_mb": workers["worker_peak_rss_mb_max"]}}
+# A fit's peak is its parent's plus each worker's.
+peak = peak_rss_mb() + (extra.get("processes", 0) * extra.get("worker_peak_rss_mb", 0))
 print(json.dumps({{"step": {step!r}, "seconds": round(time.perf_counter() - start, 1),
-                  "peak_rss_mb": round(peak_rss_mb(), 1), **extra}}))
+                  "peak_rss_mb": round(peak, 1), **extra}}))
 """
 
 
@@ -64,7 +71,8 @@ def main():
     steps = [] if (capture / "capture.json").is_file() else ["simulate"]
     for step in steps + ["fit"]:
         code = STEP.format(root=str(ROOT), step=step, size=args.size, lights=args.lights,
-                           brackets=args.brackets, fast=args.fast, capture=str(capture), fill=not args.no_fill)
+                           brackets=args.brackets, fast=args.fast, capture=str(capture), fill=not args.no_fill,
+                           output=str(capture.with_name(capture.name + "-maps")))
         result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
         if result.returncode:
             sys.exit(f"{step} failed:\n{result.stderr}")

@@ -4,9 +4,16 @@
 
 Simulates (once, cached under out/bench/) a SIZE x SIZE capture with 100 LEDs
 (half-float EXR, as a camera pipeline would write), then runs, each in its own
-process so that peak memory is its own: decode only (every band of every
-image read exactly as the fitter reads it), `fit --fast` (thesis method) and
-`fit` (with the model refinement). Prints a Markdown table, then one JSON line.
+process so that peak memory is its own:
+- decode only, in one process: every band of every image read exactly as the
+  fitter reads it (``Capture.open_bands().read``), nothing else;
+- decode only, in two processes at once, each reading half of the tiles the
+  fitter's worker processes read (fitter.parallel.tiles): the decode floor of
+  this 2-core machine;
+- ``fit --fast`` (thesis method) and ``fit`` (with the model refinement), as
+  the command line runs them: worker processes, maps streamed to the folder.
+Peak memory of a fit is its parent's plus each worker's peak (VmHWM).
+Prints a Markdown table, then one JSON line.
 """
 import argparse
 import json
@@ -27,19 +34,18 @@ def peak_rss_mb():
 """
 
 DECODE = PEAK + """
-import sys, time, json, numpy as np
+import sys, time, json
 sys.path.insert(0, {root!r})
-from fitter import fit, formats
+from fitter import fit, formats, parallel
 capture = formats.load_capture({capture!r})
 options = fit.FitOptions()
-rows = max(1, options.chunk_pixels // capture.width)
+parts = parallel.tiles(capture, options, workers=2, per_worker=8)[{part}::{parts}]
+rows = fit.band_rows(capture, options)
 start = time.perf_counter()
-readers = capture.open_images()
-for r0 in range(0, capture.height, rows):
-    r1 = min(capture.height, r0 + rows)
-    stack = np.empty((r1 - r0, capture.width, len(readers), 3), np.float32)
-    for i, reader in enumerate(readers):
-        stack[:, :, i, :] = reader.read_rows(r0, r1)
+with capture.open_bands() as bands:
+    for r0, r1 in parts:
+        for b in range(r0, r1, rows):
+            bands.read(b, min(r1, b + rows))
 seconds = time.perf_counter() - start
 print(json.dumps({{"seconds": seconds, "peak_rss_mb": peak_rss_mb()}}))
 """
@@ -50,11 +56,22 @@ sys.path.insert(0, {root!r})
 from fitter import fit
 options = fit.thesis_options() if {fast} else fit.FitOptions()
 start = time.perf_counter()
-maps, report = fit.fit_capture({capture!r}, {output!r}, options)
+_, report = fit.fit_capture({capture!r}, {output!r}, options, keep_maps=False)
 seconds = time.perf_counter() - start
+workers = report.get("parallel", {{"processes": 0, "worker_peak_rss_mb_max": 0}})
 print(json.dumps({{"seconds": seconds, "read_s": report["timings"]["read_s"],
-                  "peak_rss_mb": peak_rss_mb()}}))
+                  "peak_rss_mb": peak_rss_mb() + workers["processes"] * workers["worker_peak_rss_mb_max"]}}))
 """
+
+
+def run_children(codes):
+    """Run child scripts at once: (wall seconds of all, their results)."""
+    start = time.perf_counter()
+    procs = [subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True) for code in codes]
+    outs = [proc.communicate()[0] for proc in procs]
+    if any(proc.returncode for proc in procs):
+        raise SystemExit("a benchmark child failed")
+    return time.perf_counter() - start, [json.loads(out.strip().splitlines()[-1]) for out in outs]
 
 
 def run_child(code):
@@ -84,25 +101,32 @@ def main():
         output = str(ROOT / "out" / "bench" / f"speed_{size}_maps")
         # The best of several runs: this machine is shared, and the minimum is the run
         # least disturbed by other work (decode three times, --fast twice, refined once).
-        decode = min((run_child(DECODE.format(root=str(ROOT), capture=capture)) for _ in range(3)),
-                     key=lambda r: r["seconds"])
-        row = {"size": size, "lights": args.lights, "pixels": size * size, "decode_s": round(decode["seconds"], 2),
-               "decode_peak_rss_mb": round(decode["peak_rss_mb"])}
+        one = min((run_child(DECODE.format(root=str(ROOT), capture=capture, part=0, parts=1)) for _ in range(3)),
+                  key=lambda r: r["seconds"])
+        # Two at once: the slower one's own reading time (interpreter start-up left out).
+        two = min((run_children([DECODE.format(root=str(ROOT), capture=capture, part=k, parts=2) for k in range(2)])[1]
+                   for _ in range(3)), key=lambda r: max(c["seconds"] for c in r))
+        row = {"size": size, "lights": args.lights, "pixels": size * size, "decode_s": round(one["seconds"], 2),
+               "decode_peak_rss_mb": round(one["peak_rss_mb"]), "decode2_s": round(max(c["seconds"] for c in two), 2),
+               "decode2_peak_rss_mb": round(sum(c["peak_rss_mb"] for c in two))}
+        decode = {"seconds": one["seconds"]}
         for name, fast in (("fast", True), ("full", False)):
             result = min((run_child(FIT.format(root=str(ROOT), capture=capture, output=output, fast=fast))
                           for _ in range(2 if fast else 1)), key=lambda r: r["seconds"])
             row[f"{name}_s"] = round(result["seconds"], 2)
             row[f"{name}_px_per_s"] = round(size * size / result["seconds"])
             row[f"{name}_over_decode"] = round(result["seconds"] / decode["seconds"], 2)
+            row[f"{name}_over_decode2"] = round(result["seconds"] / row["decode2_s"], 2)
             row[f"{name}_peak_rss_mb"] = round(result["peak_rss_mb"])
             print(f"# {size}: {name} {result['seconds']:.1f} s", file=sys.stderr)
         results.append(row)
-    print("| capture | decode only | fit --fast | fit (refined) | peak RSS decode / fast / full |")
-    print("|---|---|---|---|---|")
+    print("| capture | decode, 1 process | decode, 2 processes | fit --fast | fit (refined) | peak RSS: decode 1 / 2, fast, full |")
+    print("|---|---|---|---|---|---|")
     for r in results:
-        print(f"| {r['size']} x {r['size']} x {r['lights']} | {r['decode_s']} s | {r['fast_s']} s "
-              f"({r['fast_px_per_s']} px/s, {r['fast_over_decode']}x decode) | {r['full_s']} s ({r['full_px_per_s']} px/s, "
-              f"{r['full_over_decode']}x decode) | {r['decode_peak_rss_mb']} / {r['fast_peak_rss_mb']} / {r['full_peak_rss_mb']} MB |")
+        print(f"| {r['size']} x {r['size']} x {r['lights']} | {r['decode_s']} s | {r['decode2_s']} s | {r['fast_s']} s "
+              f"({r['fast_px_per_s']} px/s; {r['fast_over_decode']}x / {r['fast_over_decode2']}x) | {r['full_s']} s "
+              f"({r['full_px_per_s']} px/s; {r['full_over_decode']}x / {r['full_over_decode2']}x) | "
+              f"{r['decode_peak_rss_mb']} / {r['decode2_peak_rss_mb']}, {r['fast_peak_rss_mb']}, {r['full_peak_rss_mb']} MB |")
     print(json.dumps({"results": results}))
 
 

@@ -1,0 +1,280 @@
+"""From fitted row bands to maps: whole images in memory, or a maps folder streamed band by band.
+
+:class:`MemorySink` keeps every map whole (``fit_capture`` returns them);
+:class:`StreamSink` writes each band to raw files in the staging folder as it
+arrives (in any order: worker tiles finish out of order) and keeps only what
+the finish needs of the whole image: the counts of each fit case, an evenly
+strided sample of at most a quarter megapixel (report percentiles, preview
+exposure) and block sums for the matte fill. Its finish then reads the raw
+rows back band by band, fills the matte pixels, and writes the EXR maps and
+PNG previews scanline by scanline, so its memory is that of a band, not of
+the image. Both finishes use the same statistics and the same fill, so a maps
+folder is the same either way (for images up to a quarter megapixel the
+sample is every pixel).
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+
+import numpy as np
+
+from . import formats, model, preview
+from .fit import FIT_CASE_NAMES as CASE_NAMES, FIT_DIFFUSE
+
+CHANNELS = {"diffuse": 3, "fiber_color": 3, "fiber_direction": 3, "highlight_width": 1, "fit_case": 1, "fit_error": 1}
+EXTRA = (("fit_case", 1), ("fit_error", 1))
+SAMPLE_PIXELS = 1 << 18
+_PAIRS = [(0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)]      # the symmetric u u^T
+
+
+def empty_maps(height, width):
+    """Zeroed fit outputs: name -> (height, width[, 3]) float32."""
+    return {name: np.zeros((height, width, c) if c > 1 else (height, width), np.float32) for name, c in CHANNELS.items()}
+
+
+# --------------------------------------------------------------------------- the matte fill
+
+def _box_sum(values, radius):
+    """Sum over a (2 radius + 1)^2 window, zero outside: (H, W, ...) -> same shape."""
+    def along(a, axis):
+        pad = [(0, 0)] * a.ndim
+        pad[axis] = (radius + 1, radius)
+        c = np.cumsum(np.pad(a, pad), axis=axis)
+        n = a.shape[axis]
+        return np.take(c, np.arange(2 * radius + 1, 2 * radius + 1 + n), axis=axis) - np.take(c, np.arange(n), axis=axis)
+    return along(along(values, 0), 1)
+
+
+class BlockSums:
+    """Where the fiber is unobservable (matte wood: no highlight, so any axis and width
+    fit), give pixels the axis and width of their observed neighbours.
+
+    Axes are averaged as u u^T (sign-free), widths in log space, over s x s
+    blocks (s chosen so that there are at most ``work_pixels`` blocks), and over
+    growing windows of blocks until every block has observed pixels: memory and
+    time stay those of a quarter megapixel. Bands are added with :meth:`add`,
+    then :meth:`apply` fills a band in place. Rendering is unchanged (matte
+    fiber colour is ~0); the maps stay smooth for artists who add a sheen.
+    """
+
+    def __init__(self, height, width, work_pixels=1 << 18, max_radius=256):
+        self.height, self.width = height, width
+        self.stride = max(1, math.ceil(math.sqrt(height * width / work_pixels)))
+        self.max_radius = max_radius
+        shape = (-(-height // self.stride), -(-width // self.stride))
+        self.sums = np.zeros(shape + (8,), np.float64)     # 6 of u u^T, log width, count
+        self.filled = None
+
+    def add(self, row_begin, fiber_direction, highlight_width, observed):
+        """Add a band (rows, W[, 3]) of fitted axes and widths; ``observed``: (rows, W) bool."""
+        u = fiber_direction.astype(np.float64)
+        features = np.empty(observed.shape + (8,), np.float64)
+        for k, (i, j) in enumerate(_PAIRS):
+            np.multiply(u[..., i], u[..., j], out=features[..., k])
+        features[..., 6] = np.log(np.maximum(highlight_width, 1e-30))
+        features[..., 7] = 1.0
+        features *= observed[..., None]
+        columns = np.add.reduceat(features, np.arange(0, self.width, self.stride), axis=1)
+        np.add.at(self.sums, (row_begin + np.arange(len(observed))) // self.stride, columns)
+        self.filled = None
+
+    def _fill(self):
+        count = self.sums[..., 7]
+        features = self.sums[..., :7]
+        filled = np.where(count[..., None] > 0, features / np.maximum(count, 1e-30)[..., None], 0.0)
+        todo = count == 0
+        radius = 1
+        while todo.any() and radius <= self.max_radius:
+            near = _box_sum(count, radius)
+            ready = todo & (near > 0)
+            if ready.any():
+                filled[ready] = _box_sum(features, radius)[ready] / near[ready][:, None]
+                todo &= ~ready
+            radius *= 2
+        self.filled = filled
+        self.any_observed = bool((count > 0).any())
+
+    def apply(self, row_begin, fiber_direction, highlight_width, observed):
+        """Fill the unobserved pixels of a band in place."""
+        if self.filled is None:
+            self._fill()
+        missing = ~observed
+        if not missing.any() or not self.any_observed:
+            return
+        rows, cols = np.nonzero(missing)
+        block = self.filled[(row_begin + rows) // self.stride, cols // self.stride]     # (m, 7)
+        t = np.empty((block.shape[0], 3, 3), np.float64)
+        for k, (i, j) in enumerate(_PAIRS):
+            t[:, i, j] = t[:, j, i] = block[:, k]
+        axis = np.linalg.eigh(t)[1][..., -1]
+        fiber_direction[rows, cols] = model.canonical_axis(axis).astype(fiber_direction.dtype)
+        highlight_width[rows, cols] = np.exp(block[:, 6]).astype(highlight_width.dtype)
+
+
+def fill_unobserved(fiber_direction, highlight_width, observed, work_pixels=1 << 18, band_rows=256):
+    """:class:`BlockSums` over a whole image, in place. (H, W, 3), (H, W), (H, W) bool."""
+    blocks = BlockSums(*observed.shape, work_pixels=work_pixels)
+    for r in range(0, observed.shape[0], band_rows):
+        blocks.add(r, fiber_direction[r:r + band_rows], highlight_width[r:r + band_rows], observed[r:r + band_rows])
+    blocks.apply(0, fiber_direction, highlight_width, observed)
+
+
+# --------------------------------------------------------------------------- report statistics
+
+class ReportStats:
+    """Fit-case counts over every pixel and an evenly strided sample of at most
+    SAMPLE_PIXELS pixels (every pixel of smaller images) of fit_error and fiber_color."""
+
+    def __init__(self, height, width):
+        self.step = max(1, math.ceil(math.sqrt(height * width / SAMPLE_PIXELS)))
+        self.counts = np.zeros(len(CASE_NAMES), np.int64)
+        self.samples = {}            # row -> (fit_error (w,), fiber_color (w, 3))
+
+    def add(self, row_begin, maps):
+        self.counts += np.bincount(maps["fit_case"].astype(np.int64).reshape(-1), minlength=len(CASE_NAMES))[:len(CASE_NAMES)]
+        for i in range(len(maps["fit_case"])):
+            if (row_begin + i) % self.step == 0:
+                self.samples[row_begin + i] = (maps["fit_error"][i, ::self.step].copy(),
+                                               maps["fiber_color"][i, ::self.step].copy())
+
+    def sample(self, index):
+        rows = [self.samples[row][index] for row in sorted(self.samples)]
+        return np.concatenate(rows) if rows else np.zeros((0,) if index == 0 else (0, 3), np.float32)
+
+    def report(self):
+        total = max(int(self.counts.sum()), 1)
+        fit_error = self.sample(0)
+        return {"fit_cases": {name: float(self.counts[code] / total) for code, name in CASE_NAMES.items()},
+                "fit_error_percentiles": {f"p{p}": float(np.percentile(fit_error, p)) for p in (50, 90, 95, 99)}}
+
+    def fiber_peak(self):
+        return preview.fiber_peak(self.sample(1))
+
+
+def build_report(capture, stats, options, ring_count, report_stats):
+    """report.json of a fit (SPEC section 5 output): the capture, timings and fit statistics."""
+    width, height = capture.width, capture.height
+    timings = stats["timings"]
+    report = {
+        "capture": str(capture.folder), "width": width, "height": height, "lights": len(capture.lights),
+        "rings": ring_count, "values": capture.values, "camera": capture.camera["type"],
+        "calibration": {"brackets": any(light.exposures for light in capture.lights),
+                        "white_reference": capture.white_reference is not None,
+                        "color": sorted(capture.color) if capture.color else None,
+                        "saturated_samples": stats["saturated_samples"]},
+        "method": "thesis" if options.refine_iterations == 0 else "thesis+lm",
+        "timings": {k: round(v, 4) for k, v in timings.items()},
+        "pixels_per_second": round(width * height / max(timings["total_s"], 1e-9), 1),
+        "irls_steps_mean": stats["irls_steps_sum"] / max(stats["pixels"], 1),
+        "refine_iterations": options.refine_iterations,
+        "refine_accepted_steps_mean": stats["refine_steps_sum"] / max(stats["pixels"], 1),
+    }
+    report.update(report_stats.report())
+    report.update(stats.get("report_extra", {}))
+    return report
+
+
+def _write_report(folder, report):
+    (folder / "report.json").write_text(json.dumps(report, indent=1) + "\n")
+
+
+# --------------------------------------------------------------------------- sinks
+
+class MemorySink:
+    """Bands of rows [row_begin, row_begin + height) stored into whole arrays (``maps``)."""
+
+    def __init__(self, height, width, row_begin=0):
+        self.maps, self.row_begin = empty_maps(height, width), row_begin
+
+    def store(self, row_begin, maps):
+        rows = slice(row_begin - self.row_begin, row_begin - self.row_begin + len(maps["fit_case"]))
+        for name, array in maps.items():
+            self.maps[name][rows] = array
+
+    def finish(self, capture, stats, options, ring_count, maps_dir=None):
+        """(WoodMaps, report) of a whole image; the maps folder is written if ``maps_dir``."""
+        out = self.maps
+        report_stats = ReportStats(capture.height, capture.width)
+        report_stats.add(0, out)
+        report = build_report(capture, stats, options, ring_count, report_stats)
+        if options.fill_matte:
+            fill_unobserved(out["fiber_direction"], out["highlight_width"], out["fit_case"] != FIT_DIFFUSE)
+        maps = formats.WoodMaps(out["diffuse"], out["fiber_color"], out["fiber_direction"], out["highlight_width"],
+                                capture.pixel_pitch_m, capture.ior,
+                                extra={"fit_case": out["fit_case"], "fit_error": out["fit_error"]},
+                                info={"fit_report": "report.json"})
+        if maps_dir is not None:
+            formats.write_maps(maps, maps_dir, previews=True, extra_files={"report": lambda f: _write_report(f, report)})
+        return maps, report
+
+
+class StreamSink:
+    """Bands written to raw per-map files in ``staging`` (a folder from formats.atomic_folder),
+    in any order; :meth:`finish` turns them into the maps folder band by band."""
+
+    def __init__(self, staging, height, width, fill=True):
+        self.staging, self.height, self.width = staging, height, width
+        self.raw = staging / ".raw"
+        self.raw.mkdir()
+        self.files = {name: os.open(self.raw / name, os.O_RDWR | os.O_CREAT, 0o600) for name in CHANNELS}
+        self.report_stats = ReportStats(height, width)
+        self.blocks = BlockSums(height, width) if fill else None
+
+    def _row_bytes(self, name):
+        return self.width * CHANNELS[name] * 4
+
+    def store(self, row_begin, maps):
+        for name, fd in self.files.items():
+            data = np.ascontiguousarray(maps[name], np.float32)
+            os.pwrite(fd, data.tobytes(), row_begin * self._row_bytes(name))
+        self.report_stats.add(row_begin, maps)
+        if self.blocks is not None:
+            self.blocks.add(row_begin, maps["fiber_direction"], maps["highlight_width"], maps["fit_case"] != FIT_DIFFUSE)
+
+    def read(self, row_begin, row_end):
+        out = {}
+        for name, fd in self.files.items():
+            size = (row_end - row_begin) * self._row_bytes(name)
+            raw = os.pread(fd, size, row_begin * self._row_bytes(name))
+            if len(raw) != size:
+                raise RuntimeError(f"{self.raw / name}: rows {row_begin}-{row_end} were never fitted")
+            data = np.frombuffer(raw, np.float32)
+            shape = (row_end - row_begin, self.width) + ((CHANNELS[name],) if CHANNELS[name] > 1 else ())
+            out[name] = data.reshape(shape).copy()
+        return out
+
+    def close(self):
+        for fd in self.files.values():
+            os.close(fd)
+        self.files = {}
+        for path in self.raw.iterdir():
+            path.unlink()
+        self.raw.rmdir()
+
+    def finish(self, capture, stats, options, ring_count, band_pixels=1 << 16):
+        """Write the maps folder's files into the staging folder; returns the report."""
+        report = build_report(capture, stats, options, ring_count, self.report_stats)
+        maps = formats.MapsWriter(self.staging, self.width, self.height, EXTRA, capture.pixel_pitch_m, capture.ior)
+        previews = None
+        try:
+            previews = preview.PreviewWriter(self.staging / "preview", self.width, self.height,
+                                             self.report_stats.fiber_peak())
+            rows = max(1, band_pixels // self.width)
+            for row_begin in range(0, self.height, rows):
+                row_end = min(self.height, row_begin + rows)
+                band = self.read(row_begin, row_end)
+                if self.blocks is not None:
+                    self.blocks.apply(row_begin, band["fiber_direction"], band["highlight_width"],
+                                      band["fit_case"] != FIT_DIFFUSE)
+                maps.write_rows(row_begin, band)
+                previews.write_rows(row_begin, band)
+        finally:
+            maps.close()
+            if previews is not None:
+                previews.close()
+            self.close()
+        maps.finish({"fit_report": "report.json"})
+        _write_report(self.staging, report)
+        return report

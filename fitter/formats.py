@@ -115,7 +115,7 @@ class ImageWriter:
     PNG/TIFF/JPEG (uint8, or uint16 with ``dtype="uint16"``, PNG and TIFF only).
     Peak memory is the band, not the image."""
 
-    def __init__(self, path, width, height, channels, dtype="half", channel_names=None):
+    def __init__(self, path, width, height, channels, dtype="half", channel_names=None, compression="zip"):
         oiio = _oiio()
         self.path = Path(path)
         self.width, self.height, self.channels = width, height, channels
@@ -128,7 +128,7 @@ class ImageWriter:
         if self.path.suffix.lower() == ".png":
             spec.attribute("png:compressionLevel", 3)   # previews: fast zlib, files a little larger
         if self.is_exr:
-            spec.attribute("compression", "zip")
+            spec.attribute("compression", compression)
         elif self.path.suffix.lower() in (".tif", ".tiff"):
             spec.attribute("tiff:RowsPerStrip", 16)     # small strips: band reads stay small
         self._out = oiio.ImageOutput.create(str(self.path))
@@ -570,7 +570,9 @@ class MapsWriter:
         self.writers = {}
         try:
             for name in self.names:
-                self.writers[name] = ImageWriter(self.folder / f"{name}.exr", width, height, channels[name], "float")
+                # zlib level 1: a third of the default's time for files ~5% larger.
+                self.writers[name] = ImageWriter(self.folder / f"{name}.exr", width, height, channels[name], "float",
+                                                 compression="zip:1")
         except BaseException:
             self.close()
             raise

@@ -36,15 +36,13 @@ def empty_maps(height, width):
 
 # --------------------------------------------------------------------------- the matte fill
 
-def _box_sum(values, radius):
-    """Sum over a (2 radius + 1)^2 window, zero outside: (H, W, ...) -> same shape."""
-    def along(a, axis):
-        pad = [(0, 0)] * a.ndim
-        pad[axis] = (radius + 1, radius)
-        c = np.cumsum(np.pad(a, pad), axis=axis)
-        n = a.shape[axis]
-        return np.take(c, np.arange(2 * radius + 1, 2 * radius + 1 + n), axis=axis) - np.take(c, np.arange(n), axis=axis)
-    return along(along(values, 0), 1)
+def _window_sums(table, rows, cols, radius):
+    """Sums over the (2 radius + 1)^2 windows (clipped to the grid) centred on blocks
+    (rows, cols), from a summed-area table (h + 1, w + 1, ...)."""
+    h, w = table.shape[0] - 1, table.shape[1] - 1
+    r0, r1 = np.clip(rows - radius, 0, h), np.clip(rows + radius + 1, 0, h)
+    c0, c1 = np.clip(cols - radius, 0, w), np.clip(cols + radius + 1, 0, w)
+    return table[r1, c1] - table[r0, c1] - table[r1, c0] + table[r0, c0]
 
 
 class BlockSums:
@@ -82,16 +80,17 @@ class BlockSums:
 
     def _fill(self):
         count = self.sums[..., 7]
-        features = self.sums[..., :7]
-        filled = np.where(count[..., None] > 0, features / np.maximum(count, 1e-30)[..., None], 0.0)
-        todo = count == 0
+        filled = np.where(count[..., None] > 0, self.sums[..., :7] / np.maximum(count, 1e-30)[..., None], 0.0)
+        # One summed-area table; each radius then reads only the blocks still to fill.
+        table = np.zeros((self.sums.shape[0] + 1, self.sums.shape[1] + 1, 8), np.float64)
+        np.cumsum(np.cumsum(self.sums, axis=0), axis=1, out=table[1:, 1:])
+        rows, cols = np.nonzero(count == 0)
         radius = 1
-        while todo.any() and radius <= self.max_radius:
-            near = _box_sum(count, radius)
-            ready = todo & (near > 0)
-            if ready.any():
-                filled[ready] = _box_sum(features, radius)[ready] / near[ready][:, None]
-                todo &= ~ready
+        while rows.size and radius <= self.max_radius:
+            window = _window_sums(table, rows, cols, radius)
+            ready = window[:, 7] > 0
+            filled[rows[ready], cols[ready]] = window[ready, :7] / window[ready, 7:8]
+            rows, cols = rows[~ready], cols[~ready]
             radius *= 2
         self.filled = filled
         self.any_observed = bool((count > 0).any())

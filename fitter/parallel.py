@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import concurrent.futures
 import contextlib
+import ctypes
 import dataclasses
 import math
 import multiprocessing
@@ -68,7 +69,21 @@ def peak_rss_mb():
     return 0.0
 
 
+def keep_freed_memory():
+    """Ask glibc to keep freed blocks of up to 32 MB for reuse rather than give them back
+    to the system: a band's temporaries are then not page-faulted in afresh for every
+    NumPy operation (about 9% less CPU per band here). Only in processes the fitter
+    owns (its workers, the benchmarks); a no-op where glibc is missing."""
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+    except OSError:
+        return False
+    m_trim_threshold, m_mmap_threshold = -1, -3
+    return bool(libc.mallopt(m_mmap_threshold, 32 << 20)) and bool(libc.mallopt(m_trim_threshold, 256 << 20))
+
+
 def _start_worker(messages, cancel):
+    keep_freed_memory()
     _worker.update(messages=messages, cancel=cancel)
 
 

@@ -37,6 +37,7 @@ DECODE = PEAK + """
 import sys, time, json
 sys.path.insert(0, {root!r})
 from fitter import fit, formats, parallel
+parallel.keep_freed_memory()          # as the fitter's worker processes do
 capture = formats.load_capture({capture!r})
 options = fit.FitOptions()
 parts = parallel.tiles(capture, options, workers=2, per_worker=8)[{part}::{parts}]

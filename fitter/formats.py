@@ -153,10 +153,17 @@ class ImageWriter:
         self.rows_written += len(data)
 
     def close(self):
-        if self._out is not None:
-            out, self._out = self._out, None
-            if not out.close():
-                raise FormatError(f"{self.path}: cannot write image ({out.geterror()})")
+        """Finish the file. One left short (an error upstream) is padded with zero rows
+        first, so that its library closes it quietly; the caller discards it."""
+        if self._out is None:
+            return
+        rows = max(1, (1 << 16) // self.width)
+        while self.rows_written < self.height:
+            count = min(rows, self.height - self.rows_written)
+            self.write_rows(self.rows_written, np.zeros((count, self.width, self.channels), np.float32))
+        out, self._out = self._out, None
+        if not out.close():
+            raise FormatError(f"{self.path}: cannot write image ({out.geterror()})")
 
     def __enter__(self):
         return self

@@ -14,6 +14,7 @@ sample is every pixel).
 """
 from __future__ import annotations
 
+import concurrent.futures
 import json
 import math
 import os
@@ -257,6 +258,10 @@ class StreamSink:
         report = build_report(capture, stats, options, ring_count, self.report_stats)
         maps = formats.MapsWriter(self.staging, self.width, self.height, EXTRA, capture.pixel_pitch_m, capture.ior)
         previews = None
+        # PNG encoding releases the GIL: a thread writes each band's previews while
+        # this one writes its EXR maps (at most one band ahead).
+        pool = concurrent.futures.ThreadPoolExecutor(1)
+        pending = None
         try:
             previews = preview.PreviewWriter(self.staging / "preview", self.width, self.height,
                                              self.report_stats.fiber_peak())
@@ -267,9 +272,14 @@ class StreamSink:
                 if self.blocks is not None:
                     self.blocks.apply(row_begin, band["fiber_direction"], band["highlight_width"],
                                       band["fit_case"] != FIT_DIFFUSE)
-                maps.write_rows(row_begin, band)
-                previews.write_rows(row_begin, band)
+                maps.write_rows(row_begin, band)        # checks for NaN/Inf first
+                if pending is not None:
+                    pending.result()
+                pending = pool.submit(previews.write_rows, row_begin, band)
+            if pending is not None:
+                pending.result()
         finally:
+            pool.shutdown(wait=True)
             maps.close()
             if previews is not None:
                 previews.close()

@@ -109,7 +109,7 @@ def fit_rows_in_processes(capture, options, workers, progress, sink):
     stats["report_extra"]["parallel"] tells the processes, tiles and the
     largest peak memory of a worker.
     """
-    parts = tiles(capture, options, workers=workers, per_worker=8)
+    parts = tiles(capture, options, workers=workers, per_worker=32)   # small tiles: the workers end together
     folder = str(Path(capture.folder).resolve())
     options = dataclasses.replace(options, threads=1, processes=1)
     context = multiprocessing.get_context("spawn")

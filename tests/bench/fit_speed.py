@@ -40,7 +40,7 @@ from fitter import fit, formats, parallel
 parallel.keep_freed_memory()          # as the fitter's worker processes do
 capture = formats.load_capture({capture!r})
 options = fit.FitOptions()
-parts = parallel.tiles(capture, options, workers=2, per_worker=8)[{part}::{parts}]
+parts = parallel.tiles(capture, options, workers=2, per_worker=32)[{part}::{parts}]
 rows = fit.band_rows(capture, options)
 start = time.perf_counter()
 with capture.open_bands() as bands:

@@ -908,7 +908,8 @@ def band_rows(capture, options):
     return max(1, min(capture.height, options.chunk_pixels // capture.width))
 
 
-def fit_rows(capture, row_begin, row_end, options=None, progress=null_progress, rings=None, overlap=True, sink=None):
+def fit_rows(capture, row_begin, row_end, options=None, progress=null_progress, rings=None, overlap=True, sink=None,
+             bands=None):
     """Fit rows [row_begin, row_end) of a capture (bands of :func:`band_rows` from ``row_begin``).
 
     Each band's maps go to ``sink.store(band_begin, maps)`` (fitter.output);
@@ -917,7 +918,8 @@ def fit_rows(capture, row_begin, row_end, options=None, progress=null_progress, 
     timings, saturated samples). The tile-parallel fits
     (fitter.parallel, fitter.distributed) call it per tile, in one thread
     (``overlap=False``: read a band, fit it, read the next); otherwise the
-    main thread reads while ``options.threads`` threads fit.
+    main thread reads while ``options.threads`` threads fit. ``bands``: an
+    open ``capture.open_bands()`` to read from (left open), else one is opened.
     """
     options = options or FitOptions()
     capture = capture if isinstance(capture, formats.Capture) else formats.load_capture(capture)
@@ -964,11 +966,14 @@ def fit_rows(capture, row_begin, row_end, options=None, progress=null_progress, 
         progress(band_end - row_begin, height, "fit")
 
     # HDR merge, colour and flat field happen inside (fitter.calibrate); a plain EXR capture is read as is.
-    bands = capture.open_bands()
+    own = bands is None
+    bands = capture.open_bands() if own else bands
+    saturated = bands.saturated_pixels
     try:
         mask_reader = capture.open_mask()
     except BaseException:
-        bands.close()
+        if own:
+            bands.close()
         raise
     workers = max(1, options.threads or min(2, os.cpu_count() or 1))
 
@@ -1004,10 +1009,12 @@ def fit_rows(capture, row_begin, row_end, options=None, progress=null_progress, 
                         future.cancel()
                     raise
     finally:
-        bands.close()
+        if own:
+            bands.close()
         if mask_reader:
             mask_reader.close()
-    return (sink.maps if keep else None), {"timings": timings, **steps, "saturated_samples": bands.saturated_pixels}
+    return (sink.maps if keep else None), {"timings": timings, **steps,
+                                           "saturated_samples": bands.saturated_pixels - saturated}
 
 
 def _subtract_coat(signal, geom, ior, options, width, stride=8):

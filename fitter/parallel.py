@@ -45,14 +45,24 @@ def tiles(capture, options, tile_bands=None, workers=1, per_worker=4, max_pixels
     return [(b * rows, min(capture.height, (b + per_tile) * rows)) for b in range(0, bands, per_tile)]
 
 
+SEQUENTIAL = (".png", ".jpg", ".jpeg")    # rows decode only from the top of the file
+
+
 def worker_count(capture, options):
     """Worker processes for a fit: ``options.processes`` if set, else one per core for
     captures of a quarter megapixel or more, but none (threads only) inside Blender,
-    whose executable is not a plain Python interpreter."""
+    whose executable is not a plain Python interpreter, nor for PNG or JPEG images:
+    their rows decode only from the top, so every worker would decode every row
+    (a bracketed 1 MP capture took 128 s in two processes, 71 s in one)."""
     if options.processes:
         return max(1, options.processes)
     cores = os.cpu_count() or 1
     if cores < 2 or capture.width * capture.height < MIN_PIXELS or "bpy" in sys.modules:
+        return 1
+    files = [name for light in capture.lights for name, _ in light.sources]
+    if capture.white_reference is not None:
+        files += [name for sources in capture.white_reference["sources"] for name, _ in sources]
+    if any(Path(name).suffix.lower() in SEQUENTIAL for name in files):
         return 1
     return min(cores, 8)
 
@@ -95,7 +105,14 @@ def _fit_tile(folder, row_begin, row_end, options):
             raise Cancelled("fit cancelled")
         messages.put((row_begin, done))             # rows of this tile fitted so far
 
-    maps, stats = fit.fit_rows(formats.load_capture(folder), row_begin, row_end, options, progress, overlap=False)
+    # One open capture per worker: opening its images costs ~70 ms per 100 lights, per tile.
+    if _worker.get("folder") != folder:
+        if "bands" in _worker:
+            _worker["bands"].close()
+        capture = formats.load_capture(folder)
+        _worker.update(folder=folder, capture=capture, bands=capture.open_bands())
+    maps, stats = fit.fit_rows(_worker["capture"], row_begin, row_end, options, progress, overlap=False,
+                               bands=_worker["bands"])
     stats["peak_rss_mb"] = peak_rss_mb()
     return row_begin, row_end, maps, stats
 

@@ -1,5 +1,6 @@
 """Fits in worker processes (fitter.parallel): the same maps as one process, errors
 and cancellation from inside a worker, and when the fitter chooses processes."""
+import dataclasses
 import json
 import subprocess
 import sys
@@ -76,6 +77,10 @@ def test_worker_count_rules(capture, monkeypatch):
     assert parallel.worker_count(loaded, fit.FitOptions()) == 1                 # 24 x 24: below a quarter megapixel
     loaded.width = loaded.height = 1024
     monkeypatch.setattr(parallel.os, "cpu_count", lambda: 2)
+    assert parallel.worker_count(loaded, fit.FitOptions()) == 2
+    loaded.lights[0] = dataclasses.replace(loaded.lights[0], file="orbit_000.png")  # rows decode from the top
+    assert parallel.worker_count(loaded, fit.FitOptions()) == 1
+    loaded.lights[0] = dataclasses.replace(loaded.lights[0], file="orbit_000.exr")
     assert parallel.worker_count(loaded, fit.FitOptions()) == 2
     monkeypatch.setitem(sys.modules, "bpy", object())                             # inside Blender: threads
     assert parallel.worker_count(loaded, fit.FitOptions()) == 1

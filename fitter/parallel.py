@@ -2,9 +2,9 @@
 
 Threads in one process share the GIL: with the main thread decoding images
 and two threads fitting on 2 cores, every thread waits on the others and a
-1024 x 1024 x 100 ``fit --fast`` ran about 1.5x slower than with two worker
+1024 x 1024 x 100 ``fit --fast`` ran about 1.4x slower than with two worker
 processes, each decoding and fitting its own tiles one band after the other
-(``tests/bench/fit_speed.py``). The tiles are whole bands of the single-process
+(``tests/bench/fit_speed.py``). Workers read the capture folder from disk. The tiles are whole bands of the single-process
 band partition (:func:`fitter.fit.band_rows`, from row 0), so every band sees
 the same pixels as in a one-process fit and the maps are identical; the
 parent puts the tiles together and runs the same whole-image finish.
@@ -45,24 +45,14 @@ def tiles(capture, options, tile_bands=None, workers=1, per_worker=4, max_pixels
     return [(b * rows, min(capture.height, (b + per_tile) * rows)) for b in range(0, bands, per_tile)]
 
 
-SEQUENTIAL = (".png", ".jpg", ".jpeg")    # rows decode only from the top of the file
-
-
 def worker_count(capture, options):
     """Worker processes for a fit: ``options.processes`` if set, else one per core for
     captures of a quarter megapixel or more, but none (threads only) inside Blender,
-    whose executable is not a plain Python interpreter, nor for PNG or JPEG images:
-    their rows decode only from the top, so every worker would decode every row
-    (a bracketed 1 MP capture took 128 s in two processes, 71 s in one)."""
+    whose executable is not a plain Python interpreter."""
     if options.processes:
         return max(1, options.processes)
     cores = os.cpu_count() or 1
     if cores < 2 or capture.width * capture.height < MIN_PIXELS or "bpy" in sys.modules:
-        return 1
-    files = [name for light in capture.lights for name, _ in light.sources]
-    if capture.white_reference is not None:
-        files += [name for sources in capture.white_reference["sources"] for name, _ in sources]
-    if any(Path(name).suffix.lower() in SEQUENTIAL for name in files):
         return 1
     return min(cores, 8)
 
@@ -105,7 +95,9 @@ def _fit_tile(folder, row_begin, row_end, options):
             raise Cancelled("fit cancelled")
         messages.put((row_begin, done))             # rows of this tile fitted so far
 
-    # One open capture per worker: opening its images costs ~70 ms per 100 lights, per tile.
+    # One open capture per worker, its tiles in increasing rows: opening 100 images costs
+    # ~70 ms, and PNG or JPEG rows decode only onwards from the last row read (reopened
+    # per tile, a bracketed 1 MP capture took 128 s; kept open, 24 s against 29 s in one process).
     if _worker.get("folder") != folder:
         if "bands" in _worker:
             _worker["bands"].close()

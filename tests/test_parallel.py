@@ -1,6 +1,5 @@
 """Fits in worker processes (fitter.parallel): the same maps as one process, errors
 and cancellation from inside a worker, and when the fitter chooses processes."""
-import dataclasses
 import json
 import subprocess
 import sys
@@ -9,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fitter import fit, formats, parallel
+from fitter import fit, formats, parallel, rig, simulate, synth
 from fitter.progress import Cancelled
 from helpers import simulate_capture
 
@@ -78,10 +77,6 @@ def test_worker_count_rules(capture, monkeypatch):
     loaded.width = loaded.height = 1024
     monkeypatch.setattr(parallel.os, "cpu_count", lambda: 2)
     assert parallel.worker_count(loaded, fit.FitOptions()) == 2
-    loaded.lights[0] = dataclasses.replace(loaded.lights[0], file="orbit_000.png")  # rows decode from the top
-    assert parallel.worker_count(loaded, fit.FitOptions()) == 1
-    loaded.lights[0] = dataclasses.replace(loaded.lights[0], file="orbit_000.exr")
-    assert parallel.worker_count(loaded, fit.FitOptions()) == 2
     monkeypatch.setitem(sys.modules, "bpy", object())                             # inside Blender: threads
     assert parallel.worker_count(loaded, fit.FitOptions()) == 1
 
@@ -117,3 +112,20 @@ def test_streamed_fit_with_bad_input_leaves_nothing(capture, tmp_path):
     with pytest.raises(formats.FormatError, match=r"orbit_007\.exr: contains NaN"):
         fit.fit_capture(broken, tmp_path / "maps", fit.thesis_options(processes=1, **OPTIONS), keep_maps=False)
     assert not list(tmp_path.glob("*maps*")) and not list(tmp_path.glob(".maps*"))
+
+
+def test_bracketed_png_capture_in_processes(tmp_path):
+    """PNG rows decode only onwards: each worker keeps its readers open and takes its
+    tiles in increasing rows, skipping the other's; the maps equal one process's."""
+    truth = synth.synthesize("walnut", 0, 24, 24, 1e-5)
+    simulate.simulate(truth, rig.Rig(width=24, height=24, pixel_pitch_m=1e-5, seed=0),
+                      simulate.Noise(relative=0.02), tmp_path / "cap",
+                      photography=simulate.Photography(brackets=2, white_albedo=(0.8, 0.8, 0.8)))
+    assert formats.load_capture(tmp_path / "cap").lights[0].exposures
+    fit.fit_capture(tmp_path / "cap", tmp_path / "one", fit.thesis_options(processes=1, **OPTIONS))
+    _, report = fit.fit_capture(tmp_path / "cap", tmp_path / "two", fit.thesis_options(processes=2, **OPTIONS),
+                                keep_maps=False)
+    assert report["parallel"]["tiles"] == 6
+    one, two = formats.load_maps(tmp_path / "one"), formats.load_maps(tmp_path / "two")
+    for name in formats.MAP_NAMES:
+        np.testing.assert_array_equal(getattr(two, name), getattr(one, name))

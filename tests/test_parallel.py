@@ -10,7 +10,7 @@ import pytest
 
 from fitter import fit, formats, parallel, rig, simulate, synth
 from fitter.progress import Cancelled
-from helpers import simulate_capture
+from helpers import add_mask, simulate_capture
 
 ROOT = Path(__file__).resolve().parents[1]
 OPTIONS = dict(chunk_pixels=96)           # 4-row bands of a 24-pixel-wide capture: 6 bands, 6 tiles
@@ -129,3 +129,17 @@ def test_bracketed_png_capture_in_processes(tmp_path):
     one, two = formats.load_maps(tmp_path / "one"), formats.load_maps(tmp_path / "two")
     for name in formats.MAP_NAMES:
         np.testing.assert_array_equal(getattr(two, name), getattr(one, name))
+
+
+def test_masked_capture_in_processes(tmp_path):
+    simulate_capture(tmp_path / "cap", "oak", size=24)
+    mask = np.zeros((24, 24), np.float32)
+    mask[3:20, 5:22] = 1
+    add_mask(tmp_path / "cap", mask)
+    fit.fit_capture(tmp_path / "cap", tmp_path / "one", fit.thesis_options(processes=1, **OPTIONS))
+    fit.fit_capture(tmp_path / "cap", tmp_path / "two", fit.thesis_options(processes=2, **OPTIONS), keep_maps=False)
+    two = formats.load_maps(tmp_path / "two")
+    written = formats.load_maps(tmp_path / "one")
+    for name in formats.MAP_NAMES:
+        np.testing.assert_array_equal(getattr(two, name), getattr(written, name))
+    assert np.all(two.diffuse[mask == 0] == 0) and np.all(two.diffuse[mask > 0].max(-1) > 0)

@@ -607,8 +607,9 @@ class MapsWriter:
         (self.folder / "maps.json").write_text(json.dumps(doc, indent=1) + "\n")
 
 
-def write_maps(maps, folder, previews=True, extra_files=None):
-    """Write a maps folder atomically. extra_files: name -> callable(staging_folder)."""
+def write_maps(maps, folder, previews=True, extra_files=None, preview_peak=None):
+    """Write a maps folder atomically. extra_files: name -> callable(staging_folder);
+    preview_peak: the fiber colour the preview maps near white (default: from the map)."""
     for name in MAP_NAMES:
         array = getattr(maps, name)
         if not np.isfinite(array).all():
@@ -623,7 +624,7 @@ def write_maps(maps, folder, previews=True, extra_files=None):
         writer.finish(maps.info)
         if previews:
             from . import preview
-            preview.write_previews(maps, staging / "preview")
+            preview.write_previews(maps, staging / "preview", preview_peak)
         for write in (extra_files or {}).values():
             write(staging)
     return Path(folder)

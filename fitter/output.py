@@ -206,7 +206,8 @@ class MemorySink:
                                 extra={"fit_case": out["fit_case"], "fit_error": out["fit_error"]},
                                 info={"fit_report": "report.json"})
         if maps_dir is not None:
-            formats.write_maps(maps, maps_dir, previews=True, extra_files={"report": lambda f: _write_report(f, report)})
+            formats.write_maps(maps, maps_dir, previews=True, extra_files={"report": lambda f: _write_report(f, report)},
+                               preview_peak=report_stats.fiber_peak())     # as StreamSink does
         return maps, report
 
 
@@ -246,12 +247,14 @@ class StreamSink:
         return out
 
     def close(self):
+        """Close and remove the raw files (again: a no-op)."""
         for fd in self.files.values():
             os.close(fd)
         self.files = {}
-        for path in self.raw.iterdir():
-            path.unlink()
-        self.raw.rmdir()
+        if self.raw.exists():
+            for path in self.raw.iterdir():
+                path.unlink()
+            self.raw.rmdir()
 
     def finish(self, capture, stats, options, ring_count, band_pixels=1 << 16):
         """Write the maps folder's files into the staging folder; returns the report."""

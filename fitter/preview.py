@@ -110,9 +110,9 @@ class PreviewWriter:
             writer.close()
 
 
-def write_previews(maps, folder):
+def write_previews(maps, folder, peak=None):
     """Write diffuse.png, fiber_color.png, fiber_direction.png, highlight_width.png into ``folder``."""
-    writer = PreviewWriter(folder, maps.width, maps.height, fiber_peak(maps.fiber_color))
+    writer = PreviewWriter(folder, maps.width, maps.height, fiber_peak(maps.fiber_color) if peak is None else peak)
     try:
         writer.write_rows(0, {name: getattr(maps, name) for name in PreviewWriter.NAMES})
     finally:

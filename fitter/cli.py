@@ -103,7 +103,7 @@ def cmd_fit(args):
         from . import distributed
         _, report = distributed.fit_capture_distributed(args.capture, args.output, fit_options(args),
                                                         scheduler=args.scheduler, workers=args.workers,
-                                                        progress=Bar("fit", args.quiet))
+                                                        progress=Bar("fit", args.quiet), keep_maps=False)
     else:
         _, report = fit.fit_capture(args.capture, args.output, fit_options(args), progress=Bar("fit", args.quiet),
                                     keep_maps=False)

@@ -24,8 +24,9 @@ def _fit_tile(capture_folder, row_begin, row_end, options):
 
 
 def fit_capture_distributed(capture_dir, maps_dir=None, options=None, scheduler=None, workers=None,
-                            tile_bands=None, progress=null_progress, processes=True):
-    """Like :func:`fitter.fit.fit_capture` (same maps, same report keys), on a Dask cluster.
+                            tile_bands=None, progress=null_progress, processes=True, keep_maps=True):
+    """Like :func:`fitter.fit.fit_capture` (same maps, same report keys, the same
+    ``keep_maps``), on a Dask cluster.
 
     scheduler: address of a running scheduler ("tcp://host:8786"), or a
     ``distributed.Client``; else a LocalCluster of ``workers`` workers
@@ -39,38 +40,38 @@ def fit_capture_distributed(capture_dir, maps_dir=None, options=None, scheduler=
     start = time.perf_counter()
     capture = formats.load_capture(capture_dir)
     rings = fit.prepare_rings(capture)   # the same checks before any work is sent
-    cluster = None
-    if isinstance(scheduler, distributed.Client):
-        client, own_client = scheduler, False
-    else:
-        if scheduler is None:
-            cluster = distributed.LocalCluster(n_workers=workers or 2, threads_per_worker=1, processes=processes,
-                                               dashboard_address=None)
-            scheduler = cluster
-        client, own_client = distributed.Client(scheduler), True
-    try:
-        count = len(client.scheduler_info().get("workers", {})) or (workers or 1)
-        parts = tiles(capture, options, tile_bands, count)
-        folder = str(Path(capture.folder).resolve())
-        futures = [client.submit(_fit_tile, folder, r0, r1, options, pure=False) for r0, r1 in parts]
-        sink = output.MemorySink(capture.height, capture.width)
-        stats = {"timings": {"read_s": 0.0, "fit_s": 0.0}, "pixels": 0, "irls_steps_sum": 0.0,
-                 "refine_steps_sum": 0.0, "saturated_samples": 0}
-        done = 0
-        for future in distributed.as_completed(futures):
-            r0, r1, maps, part = future.result()
-            sink.store(r0, maps)
-            for key in ("pixels", "irls_steps_sum", "refine_steps_sum", "saturated_samples"):
-                stats[key] += part[key]
-            for key, value in part["timings"].items():
-                stats["timings"][key] += value   # summed over workers: CPU seconds, not wall time
-            done += r1 - r0
-            progress(done, capture.height, "fit")
-    finally:
-        if own_client:
-            client.close()
-        if cluster is not None:
-            cluster.close()
-    stats["timings"]["total_s"] = time.perf_counter() - start
-    stats["report_extra"] = {"distributed": {"tiles": len(parts), "workers": count}}
-    return sink.finish(capture, stats, options, len(rings), maps_dir)
+
+    def run(sink):
+        cluster = None
+        if isinstance(scheduler, distributed.Client):
+            client, own_client = scheduler, False
+        else:
+            address = scheduler
+            if address is None:
+                cluster = distributed.LocalCluster(n_workers=workers or 2, threads_per_worker=1, processes=processes,
+                                                   dashboard_address=None)
+                address = cluster
+            client, own_client = distributed.Client(address), True
+        try:
+            count = len(client.scheduler_info().get("workers", {})) or (workers or 1)
+            parts = tiles(capture, options, tile_bands, count)
+            folder = str(Path(capture.folder).resolve())
+            futures = [client.submit(_fit_tile, folder, r0, r1, options, pure=False) for r0, r1 in parts]
+            stats = output.empty_stats()
+            done = 0
+            for future in distributed.as_completed(futures):
+                r0, r1, maps, part = future.result()
+                sink.store(r0, maps)
+                output.add_stats(stats, part)
+                done += r1 - r0
+                progress(done, capture.height, "fit")
+        finally:
+            if own_client:
+                client.close()
+            if cluster is not None:
+                cluster.close()
+        stats["timings"]["total_s"] = time.perf_counter() - start
+        stats["report_extra"] = {"distributed": {"tiles": len(parts), "workers": count}}
+        return stats
+
+    return output.collect(capture, maps_dir, keep_maps, options, len(rings), run)

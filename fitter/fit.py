@@ -890,17 +890,7 @@ def fit_capture(capture_dir, maps_dir=None, options=None, progress=null_progress
         stats["timings"]["total_s"] = time.perf_counter() - start
         return stats
 
-    if maps_dir is None or keep_maps:
-        sink = output.MemorySink(capture.height, capture.width)
-        return sink.finish(capture, run(sink), options, len(rings), maps_dir)
-    with formats.atomic_folder(maps_dir) as staging:
-        sink = output.StreamSink(staging, capture.height, capture.width, options.fill_matte)
-        try:
-            stats = run(sink)
-        except BaseException:
-            sink.close()
-            raise
-        return None, sink.finish(capture, stats, options, len(rings))
+    return output.collect(capture, maps_dir, keep_maps, options, len(rings), run)
 
 
 def band_rows(capture, options):

@@ -182,6 +182,37 @@ def _write_report(folder, report):
 
 # --------------------------------------------------------------------------- sinks
 
+def empty_stats():
+    """Fit statistics to add tiles' stats to (:func:`add_stats`)."""
+    return {"timings": {"read_s": 0.0, "fit_s": 0.0}, "pixels": 0, "irls_steps_sum": 0.0,
+            "refine_steps_sum": 0.0, "saturated_samples": 0}
+
+
+def add_stats(total, part):
+    """Add one tile's fit_rows stats; timings add up to CPU seconds over workers, not wall time."""
+    for key in ("pixels", "irls_steps_sum", "refine_steps_sum", "saturated_samples"):
+        total[key] += part[key]
+    for key, value in part["timings"].items():
+        total["timings"][key] = total["timings"].get(key, 0.0) + value
+
+
+def collect(capture, maps_dir, keep_maps, options, ring_count, run):
+    """(WoodMaps or None, report) of a fit: ``run(sink)`` fits every row into the sink
+    and returns the stats. Whole maps in memory (written to ``maps_dir`` if given),
+    or with a ``maps_dir`` and ``keep_maps=False`` streamed there (None returned)."""
+    if maps_dir is None or keep_maps:
+        sink = MemorySink(capture.height, capture.width)
+        return sink.finish(capture, run(sink), options, ring_count, maps_dir)
+    with formats.atomic_folder(maps_dir) as staging:
+        sink = StreamSink(staging, capture.height, capture.width, options.fill_matte)
+        try:
+            stats = run(sink)
+        except BaseException:
+            sink.close()
+            raise
+        return None, sink.finish(capture, stats, options, ring_count)
+
+
 class MemorySink:
     """Bands of rows [row_begin, row_begin + height) stored into whole arrays (``maps``)."""
 

@@ -28,7 +28,7 @@ import sys
 import types
 from pathlib import Path
 
-from . import fit, formats
+from . import fit, formats, output
 from .progress import Cancelled
 
 MIN_PIXELS = 1 << 18          # smaller captures fit in one process (starting workers costs ~0.5 s)
@@ -123,8 +123,7 @@ def fit_rows_in_processes(capture, options, workers, progress, sink):
     options = dataclasses.replace(options, threads=1, processes=1)
     context = multiprocessing.get_context("spawn")
     messages, cancel = context.Queue(), context.Event()
-    stats = {"timings": {"read_s": 0.0, "fit_s": 0.0}, "pixels": 0, "irls_steps_sum": 0.0,
-             "refine_steps_sum": 0.0, "saturated_samples": 0}
+    stats = output.empty_stats()
     worker_peaks = []
     rows_done = {}                 # tile start -> rows of it fitted so far
     saved = os.environ.get("OPENBLAS_NUM_THREADS")
@@ -147,10 +146,7 @@ def fit_rows_in_processes(capture, options, workers, progress, sink):
             for future in finished:
                 r0, r1, maps, part = future.result()        # a worker's error is raised here
                 sink.store(r0, maps)
-                for key in ("pixels", "irls_steps_sum", "refine_steps_sum", "saturated_samples"):
-                    stats[key] += part[key]
-                for key, value in part["timings"].items():
-                    stats["timings"][key] += value
+                output.add_stats(stats, part)
                 worker_peaks.append(part["peak_rss_mb"])
                 rows_done[r0] = r1 - r0
             progress(min(capture.height, sum(rows_done.values())), capture.height, "fit")

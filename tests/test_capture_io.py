@@ -208,6 +208,13 @@ def test_dask_tiles_give_the_single_process_maps(tmp_path):
         np.testing.assert_array_equal(getattr(tiled, name), getattr(single, name))
     np.testing.assert_array_equal(tiled.extra["fit_case"], single.extra["fit_case"])
     assert formats.load_maps(tmp_path / "maps").width == SIZE
+    # As `fit --workers` runs it: the client streams the tiles to the folder.
+    none, _ = distributed.fit_capture_distributed(tmp_path / "cap", tmp_path / "streamed", options, workers=2,
+                                                  tile_bands=2, processes=False, keep_maps=False)
+    streamed, written = formats.load_maps(tmp_path / "streamed"), formats.load_maps(tmp_path / "maps")
+    assert none is None
+    for name in formats.MAP_NAMES:
+        np.testing.assert_array_equal(getattr(streamed, name), getattr(written, name))
 
 
 # --------------------------------------------------------------------------- bad input

@@ -549,24 +549,41 @@ def lobe_and_gradient(s_in, s_out, azimuth, elevation, log_beta, gradient=True):
     lobe /= cos_half
     if not gradient:
         return lobe, None, psi_h
-    hx_i = s_in[..., 0] * ca + s_in[..., 1] * sa          # s . (ca, sa, 0)
-    vx_i = -s_in[..., 0] * sa + s_in[..., 1] * ca         # s . (-sa, ca, 0)
+    # d psi_i / d(az, el) = (ce s.v, s.(-se ca, -se sa, ce)) / sqrt(1 - a_i^2) with
+    # v = (-sa, ca, 0), in place on (P, n) planes; the view side is (P or 1, 1).
     hx_o = so[..., 0] * ca + so[..., 1] * sa
     vx_o = -so[..., 0] * sa + so[..., 1] * ca
-    inv_i = 1.0 / np.sqrt(1.0 - a_i * a_i)
     inv_o = 1.0 / np.sqrt(1.0 - a_o * a_o)
-    dpsi_i_daz, dpsi_o_daz = ce * vx_i * inv_i, ce * vx_o * inv_o
-    dpsi_i_del = (-se * hx_i + ce * s_in[..., 2]) * inv_i
-    dpsi_o_del = (-se * hx_o + ce * so[..., 2]) * inv_o
-    k_h = -psi_h / (beta * beta)
-    k_d = np.tan(half_d)          # d/dpsi_d of -2 ln cos(psi_d / 2)
-    d_az = k_h * (dpsi_o_daz + dpsi_i_daz) + k_d * (dpsi_o_daz - dpsi_i_daz)
-    d_el = k_h * (dpsi_o_del + dpsi_i_del) + k_d * (dpsi_o_del - dpsi_i_del)
-    d_lb = (psi_h / beta) ** 2 - 1.0
-    grad = np.empty(lobe.shape + (3,), dtype)
-    np.multiply(lobe, d_az, out=grad[..., 0])
-    np.multiply(lobe, d_el, out=grad[..., 1])
-    np.multiply(lobe, d_lb, out=grad[..., 2])
+    dpsi_o_daz, dpsi_o_del = ce * vx_o * inv_o, (-se * hx_o + ce * so[..., 2]) * inv_o
+    inv_i = np.multiply(a_i, a_i)
+    np.subtract(1.0, inv_i, out=inv_i)
+    np.sqrt(inv_i, out=inv_i)
+    np.divide(1.0, inv_i, out=inv_i)
+    dpsi_i_daz = np.multiply(s_in[..., 1], ce * ca)
+    dpsi_i_daz -= s_in[..., 0] * (ce * sa)
+    dpsi_i_daz *= inv_i
+    dpsi_i_del = np.multiply(s_in[..., 0], -se * ca)
+    dpsi_i_del -= s_in[..., 1] * (se * sa)
+    dpsi_i_del += s_in[..., 2] * ce
+    dpsi_i_del *= inv_i
+    # d lobe / d p = lobe (k_h (dpsi_o + dpsi_i) + k_d (dpsi_o - dpsi_i)) with
+    # k_h = -psi_h / beta^2 and k_d = tan(psi_d / 2) (d/dpsi_d of -2 ln cos(psi_d / 2)).
+    k_d = np.tan(half_d, out=half_d)
+    k_h = psi_h * (-1.0 / (beta * beta))
+    k_plus = k_h + k_d                           # weighs dpsi_o
+    k_h -= k_d                                   # weighs dpsi_i
+    grad = model.component_planes(lobe.shape, dtype)
+    for k, (dpsi_o, dpsi_i) in enumerate(((dpsi_o_daz, dpsi_i_daz), (dpsi_o_del, dpsi_i_del))):
+        out = grad[..., k]
+        np.multiply(k_plus, dpsi_o, out=out)
+        dpsi_i *= k_h
+        out += dpsi_i
+        out *= lobe
+    d_lb = grad[..., 2]
+    np.multiply(psi_h, 1.0 / beta, out=d_lb)
+    d_lb *= d_lb
+    d_lb -= 1.0
+    d_lb *= lobe
     return lobe, grad, psi_h
 
 
@@ -632,11 +649,17 @@ def fit_band(signal, geom, ior, rings, options):
                 best = trial
             else:
                 better = rss < best["rss"]
+                # The (P, n) lobe of the winners is evaluated again below, not merged per trial.
                 best = {key: np.where(better.reshape((-1,) + (1,) * (val.ndim - 1)), val, best[key])
-                        for key, val in trial.items()}
+                        for key, val in trial.items() if key not in ("lobe", "psi_h")}
 
     params = np.stack([best["azimuth"], best["elevation"], best["log_beta"]], -1).astype(np.float64)
-    k_d, k_f, rss, lobe, psi_h = best["k_d"], best["k_f"], best["rss"], best["lobe"], best["psi_h"]
+    k_d, k_f, rss = best["k_d"], best["k_f"], best["rss"]
+    if "lobe" in best:
+        lobe, psi_h = best["lobe"], best["psi_h"]           # one trial only (the thesis method)
+    else:
+        lobe, _, psi_h = lobe_and_gradient(s_in, s_out, best["azimuth"], best["elevation"], best["log_beta"],
+                                           gradient=False)
     refine_steps = np.zeros(signal.shape[0], np.int32)
     if options.refine_iterations > 0:
         params, k_d, k_f, rss, refine_steps, lobe, psi_h = refine(
@@ -650,6 +673,17 @@ def fit_band(signal, geom, ior, rings, options):
                         np.where((psi_h.min(-1) < 0) & (psi_h.max(-1) > 0), FIT_TWO_LOBES, FIT_ONE_LOBE))
     return BandResult(k_d, k_f, params[:, 0], params[:, 1], params[:, 2], fit_case.astype(np.int32),
                       (rms / level).astype(np.float32), best["steps"], refine_steps)
+
+
+def _dot_rows(a, b, count):
+    """sum over n of a * b for (P or 1, n) rows -> (count,) float64."""
+    if a.shape[0] == 1 and b.shape[0] == 1:
+        return np.full(count, float(a[0] @ b[0]))
+    if a.shape[0] == 1:
+        a, b = b, a
+    if b.shape[0] == 1:
+        return (a @ b[0]).astype(np.float64)
+    return np.einsum("pn,pn->p", a, b).astype(np.float64)
 
 
 def refine(signal, energy, s_in, s_out, t_io, diffuse_basis, params, k_d, k_f, rss, lobe, psi_h, iterations):
@@ -667,7 +701,7 @@ def refine(signal, energy, s_in, s_out, t_io, diffuse_basis, params, k_d, k_f, r
     and the lobe and psi_h (P, n) at the returned parameters.
     """
     pixels, n = signal.shape[:2]
-    per_pixel = lambda a, idx: a[idx] if a.shape[0] == pixels else a  # noqa: E731
+    per_pixel = lambda a, idx: take_pixels(a, idx) if a.shape[0] == pixels else a  # noqa: E731
     params, k_d, k_f, rss = params.copy(), k_d.copy(), k_f.copy(), rss.copy()
     lobe, psi_h = lobe.copy(), psi_h.copy()
     damping = np.full(pixels, 1e-3)
@@ -682,20 +716,23 @@ def refine(signal, energy, s_in, s_out, t_io, diffuse_basis, params, k_d, k_f, r
     for _ in range(iterations):
         if active.size == 0:
             break
-        y, e = signal[active], energy[active]
+        y, e = take_pixels(signal, active), energy[active]
         si, so, t, db = per_pixel(s_in, active), per_pixel(s_out, active), per_pixel(t_io, active), per_pixel(diffuse_basis, active)
         p, kd, kf, r0 = params[active], k_d[active], k_f[active], rss[active]
         dd, dy, lam = dd_all[active], dy_all[active], damping[active]
         count = active.size
         current, grad, _ = lobe_and_gradient(si, so, p[:, 0], p[:, 1], p[:, 2])
         f = t * current                                                    # (A, n)
-        g = t[..., None] * grad                                            # (A, n, 3) = T dh/dp
-        d = np.broadcast_to(db, (count, n))
-        # One batched product gives every moment the normal equations need.
-        basis = np.concatenate([g, d[..., None], f[..., None]], axis=-1)  # (A, n, 5)
-        basis_t = basis.transpose(0, 2, 1)
-        gram = np.matmul(basis_t, basis).astype(np.float64)                # (A, 5, 5)
-        moments = np.matmul(basis_t, y).astype(np.float64)                 # (A, 5, 3)
+        # The basis of the normal equations, one contiguous (A, n) plane each:
+        # T dh/dp for the three parameters, the diffuse basis d and the lobe f.
+        basis = [grad[..., k] for k in range(3)] + [db, f]
+        for k in range(3):
+            basis[k] *= t
+        gram = np.empty((count, 5, 5))
+        for i in range(5):
+            for j in range(i, 5):
+                gram[:, i, j] = gram[:, j, i] = _dot_rows(basis[i], basis[j], count)
+        moments = np.stack([np.stack([_dot_rows(b, y[..., c], count) for c in range(3)], -1) for b in basis], 1)
         kd64, kf64 = kd.astype(np.float64), kf.astype(np.float64)
         gg, gd, gf = gram[:, :3, :3], gram[:, :3, 3], gram[:, :3, 4]
         df, ff = gram[:, 3, 4], gram[:, 4, 4]

@@ -202,3 +202,27 @@ def test_mask_gives_the_unmasked_fit_inside(tmp_path):
     for name in ("diffuse", "fiber_color"):
         np.testing.assert_allclose(getattr(masked, name)[inside], getattr(whole, name)[inside], rtol=1e-4, atol=1e-6)
     assert np.all(masked.diffuse[~inside] == 0)
+
+
+def test_lobe_gradient_matches_finite_differences():
+    """d lobe / d(azimuth, elevation, log width) of fit.lobe_and_gradient (the LM steps'
+    Jacobian) against central differences, per-pixel geometry, float64."""
+    rng = np.random.default_rng(1)
+    wi = rng.normal(size=(50, 40, 3))
+    wi[..., 2] = np.abs(wi[..., 2]) + 0.3
+    wi /= np.linalg.norm(wi, axis=-1, keepdims=True)
+    wo = rng.normal(size=(50, 3))
+    wo[..., 2] = np.abs(wo[..., 2]) + 0.5
+    wo /= np.linalg.norm(wo, axis=-1, keepdims=True)
+    s_in, s_out = model.refract_in(wi), model.refract_in(wo)
+    params = [rng.uniform(0, 3, 50), rng.uniform(-0.5, 0.5, 50), np.log(rng.uniform(0.05, 0.3, 50))]
+    lobe, grad, _ = fit.lobe_and_gradient(s_in, s_out, *params)
+    np.testing.assert_allclose(lobe, model.fiber_lobe(wi, wo[:, None], model.fiber_axis(params[0], params[1])[:, None],
+                                                     np.exp(params[2])[:, None]), rtol=1e-9)
+    for k in range(3):
+        step = np.zeros(3)
+        step[k] = 1e-6
+        up = fit.lobe_and_gradient(s_in, s_out, *(p + d for p, d in zip(params, step)), gradient=False)[0]
+        down = fit.lobe_and_gradient(s_in, s_out, *(p - d for p, d in zip(params, step)), gradient=False)[0]
+        numeric = (up - down) / 2e-6
+        assert np.max(np.abs(grad[..., k] - numeric)) < 1e-6 * np.max(np.abs(numeric))

@@ -479,11 +479,19 @@ def _project(basis, signal):
     return np.stack([np.einsum("pn,pn->p", basis, signal[..., c]) for c in range(3)], -1).astype(np.float64)
 
 
-def solve_colours(signal, diffuse_basis, fiber_basis, energy=None, ridge=1e-4):
+def diffuse_moments(signal, diffuse_basis):
+    """(d . d (P,), d . signal (P, 3)) float64: the part of :func:`solve_colours` that does
+    not depend on the lobe, for callers that solve many lobes against one signal."""
+    pixels = signal.shape[0]
+    return np.broadcast_to(_dot_rows(diffuse_basis, diffuse_basis, pixels), (pixels,)), _project(diffuse_basis, signal)
+
+
+def solve_colours(signal, diffuse_basis, fiber_basis, energy=None, ridge=1e-4, moments=None):
     """Non-negative least squares for k_d and k_f per channel (thesis FitColor).
 
     signal: (P, n, 3); diffuse_basis, fiber_basis: (P or 1, n) with
-    signal ~ k_d * diffuse_basis + k_f * fiber_basis; energy: signal_energy(signal).
+    signal ~ k_d * diffuse_basis + k_f * fiber_basis; energy: signal_energy(signal);
+    moments: :func:`diffuse_moments` (computed here if not given).
     A tiny ridge on k_f keeps it at zero where the lobe misses every light
     (matte wood: the fiber colour is then unobservable). Returns k_d, k_f
     (P, 3) float32 and the residual sum of squares (P,) over lights and channels.
@@ -491,11 +499,10 @@ def solve_colours(signal, diffuse_basis, fiber_basis, energy=None, ridge=1e-4):
     pixels = signal.shape[0]
     energy = signal_energy(signal) if energy is None else energy
     d = diffuse_basis
-    dot = lambda a, b: np.einsum("pn,pn->p", a, b).astype(np.float64)  # noqa: E731
-    dd = np.broadcast_to(dot(d, d), (pixels,))[:, None]
-    ff = dot(fiber_basis, fiber_basis)[:, None] + ridge * dd + 1e-30
-    df = np.broadcast_to(dot(np.broadcast_to(d, fiber_basis.shape), fiber_basis), (pixels,))[:, None]
-    dy = _project(d, signal)
+    dd, dy = diffuse_moments(signal, d) if moments is None else moments
+    dd = dd[:, None]
+    ff = _dot_rows(fiber_basis, fiber_basis, pixels)[:, None] + ridge * dd + 1e-30
+    df = _dot_rows(d, fiber_basis, pixels)[:, None]
     fy = _project(fiber_basis, signal)
     det = np.maximum(dd * ff - df * df, 1e-12 * dd * ff)
     k_d = (ff * dy - df * fy) / det
@@ -609,6 +616,7 @@ def fit_band(signal, geom, ior, rings, options):
     diffuse_basis = t_io * np.float32(1.0 / np.pi)
     grey = grey_signal(signal)
     energy = signal_energy(signal)
+    moments = diffuse_moments(signal, diffuse_basis)          # shared by every start's colour fit
 
     # Thesis lines 7-11: the fold axis (fiber azimuth). The best axis and the one
     # 90 degrees away (a planar fiber's second symmetry) are both carried on.
@@ -642,7 +650,7 @@ def fit_band(signal, geom, ior, rings, options):
         starts = [elevation] + [np.full_like(elevation, math.radians(e)) for e in options.elevation_starts_deg]
         for start in starts:
             lobe, _, psi_h = lobe_and_gradient(s_in, s_out, azimuth, start, np.log(beta), gradient=False)
-            k_d, k_f, rss = solve_colours(signal, diffuse_basis, t_io * lobe, energy)
+            k_d, k_f, rss = solve_colours(signal, diffuse_basis, t_io * lobe, energy, moments=moments)
             trial = dict(azimuth=azimuth, elevation=start, log_beta=np.log(beta), k_d=k_d, k_f=k_f, rss=rss,
                          steps=steps, lobe=lobe, psi_h=psi_h)
             if best is None:
@@ -709,8 +717,7 @@ def refine(signal, energy, s_in, s_out, t_io, diffuse_basis, params, k_d, k_f, r
     steps = np.zeros(pixels, np.int32)
     lo = np.array([-np.inf, -ELEVATION_LIMIT, math.log(BETA_RANGE[0])])
     hi = np.array([np.inf, ELEVATION_LIMIT, math.log(BETA_RANGE[1])])
-    dd_all = np.sum(diffuse_basis.astype(np.float64) ** 2, axis=-1) * np.ones(pixels)
-    dy_all = _project(diffuse_basis, signal)
+    dd_all, dy_all = diffuse_moments(signal, diffuse_basis)
     # Matte pixels (no fiber colour) have no highlight to refine.
     active = np.flatnonzero(k_f.max(axis=-1) > 0)
     for _ in range(iterations):
@@ -759,7 +766,7 @@ def refine(signal, energy, s_in, s_out, t_io, diffuse_basis, params, k_d, k_f, r
         delta[:, 2] = np.clip(delta[:, 2], -0.7, 0.7)
         trial = np.clip(p + delta, lo, hi)
         trial_lobe, _, trial_psi_h = lobe_and_gradient(si, so, trial[:, 0], trial[:, 1], trial[:, 2], gradient=False)
-        trial_kd, trial_kf, trial_rss = solve_colours(y, db, t * trial_lobe, e)
+        trial_kd, trial_kf, trial_rss = solve_colours(y, db, t * trial_lobe, e, moments=(dd, dy))
         better = trial_rss < r0
         won = np.flatnonzero(better)
         keep = active[won]

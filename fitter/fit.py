@@ -845,7 +845,46 @@ def smooth_stride(capture, max_stride=8):
     return min(stride, max_stride) if stride >= 2 else 1
 
 
-def smooth_band_inputs(capture, row_begin, row_end, options, scale=False):
+class ColumnGrid:
+    """Every ``stride``-th column of ``rows`` image rows (and the last column), and the
+    linear interpolation from there back to every column: for quantities that vary
+    over centimetres, not pixels (geometry, the coat)."""
+
+    def __init__(self, rows, width, stride):
+        self.rows, self.width, self.stride = rows, width, stride
+        self.columns = np.unique(np.concatenate([np.arange(0, width, stride), [width - 1]]))
+        count = len(self.columns)
+        self.blocks = count - 2 if self.columns[-1] - self.columns[-2] < stride else count - 1
+        self.steps = (np.arange(stride) / stride).astype(np.float32)[None, None, :, None]
+        tail = np.arange(self.blocks * stride, width)                 # columns past the last whole block
+        span = max(self.columns[-1] - self.columns[self.blocks], 1)
+        self.tail_t = ((tail - self.columns[self.blocks]) / span).astype(np.float32)[None, :, None]
+
+    def pick(self):
+        """Pixel indices (rows * C,) of the grid within a band of rows * width pixels."""
+        return (np.arange(self.rows)[:, None] * self.width + self.columns[None, :]).reshape(-1)
+
+    def spread(self, values, out=None):
+        """(rows * C, m) on the grid -> (rows * W, m) float32 by linear interpolation:
+        v_k + (v_k+1 - v_k) j / stride over each whole block of ``stride`` columns."""
+        rows, width, stride, blocks = self.rows, self.width, self.stride, self.blocks
+        values = values.reshape(rows, len(self.columns), -1)
+        out = np.empty((rows, width, values.shape[-1]), np.float32) if out is None else out.reshape(rows, width, -1)
+        start, slope = values[:, :blocks], values[:, 1:blocks + 1] - values[:, :blocks]
+        body = out[:, :blocks * stride].reshape(rows, blocks, stride, -1)
+        np.multiply(slope[:, :, None, :], self.steps, out=body)
+        body += start[:, :, None, :]
+        last, end = values[:, blocks:blocks + 1], values[:, -1:]
+        out[:, blocks * stride:] = last + (end - last) * self.tail_t
+        return out.reshape(rows * width, -1)
+
+
+def coat_reflection(wi, wo, ior, options):
+    """The clear coat's GGX term (SPEC section 2) that the fit takes off: (P or 1, n)."""
+    return options.coat_weight * model.ggx_coat(wi, wo[:, None, :], ior, options.coat_roughness)
+
+
+def smooth_band_inputs(capture, row_begin, row_end, options, scale=False, stride=None):
     """Point-light geometry of a band from every ``stride``-th column, interpolated.
 
     Light directions, their refraction, T(wi), the radiance scale and the GGX
@@ -855,45 +894,28 @@ def smooth_band_inputs(capture, row_begin, row_end, options, scale=False):
     direction and T(wo) stay exact per pixel). Returns (OrbitGeometry with
     ``wi`` None and its refraction and transmittance cached, scale or None,
     coat (P, n)), or None where the stride is 1 (use :func:`band_geometry`).
+    ``stride``: :func:`smooth_stride` of the capture, if known.
     """
-    stride = smooth_stride(capture)
+    stride = smooth_stride(capture) if stride is None else stride
     if stride == 1:
         return None
     width, rows = capture.width, row_end - row_begin
-    columns = np.unique(np.concatenate([np.arange(0, width, stride), [width - 1]]))
+    grid = ColumnGrid(rows, width, stride)
     positions = capture.pixel_positions(row_begin, row_end).astype(np.float32)        # (rows, W, 3)
-    coarse, coarse_scale = geometry_at(capture, positions[:, columns].reshape(-1, 3), scale=scale)
+    coarse, coarse_scale = geometry_at(capture, positions[:, grid.columns].reshape(-1, 3), scale=scale)
     wo = geometry.view_directions(capture.camera, positions.reshape(-1, 3)[:1] if capture.camera["type"] ==
                                   "orthographic" else positions.reshape(-1, 3)).astype(np.float32)
     ior = capture.ior
-    blocks = (len(columns) - 2) if columns[-1] - columns[-2] < stride else len(columns) - 1
-    steps = (np.arange(stride) / stride).astype(np.float32)[None, None, :, None]
-    tail = np.arange(blocks * stride, width)                 # columns past the last whole block
-    tail_t = ((tail - columns[blocks]) / max(columns[-1] - columns[blocks], 1)).astype(np.float32)[None, :, None]
-
-    def spread(values, out=None):
-        """(rows * C, n) on the coarse columns -> (rows * W, n) by linear interpolation:
-        v_k + (v_k+1 - v_k) j / stride over each whole block of ``stride`` columns."""
-        values = values.reshape(rows, len(columns), -1)
-        out = np.empty((rows, width, values.shape[-1]), np.float32) if out is None else out.reshape(rows, width, -1)
-        start, slope = values[:, :blocks], values[:, 1:blocks + 1] - values[:, :blocks]
-        body = out[:, :blocks * stride].reshape(rows, blocks, stride, -1)
-        np.multiply(slope[:, :, None, :], steps, out=body)
-        body += start[:, :, None, :]
-        last, end = values[:, blocks:blocks + 1], values[:, -1:]
-        out[:, blocks * stride:] = last + (end - last) * tail_t
-        return out.reshape(rows * width, -1)
-
     s_in_coarse = model.refract_in(coarse.wi, ior)
     s_in = model.component_planes((rows * width, len(capture.lights)), np.float32)
     for k in range(3):
-        spread(s_in_coarse[..., k], s_in[..., k])
-    t_io = spread(model.transmittance(coarse.wi, ior))
+        grid.spread(s_in_coarse[..., k], s_in[..., k])
+    t_io = grid.spread(model.transmittance(coarse.wi, ior))
     t_io *= model.transmittance(wo, ior)[:, None]
-    coat = spread(options.coat_weight * model.ggx_coat(coarse.wi, coarse.wo[:, None, :], ior, options.coat_roughness))
+    coat = grid.spread(coat_reflection(coarse.wi, coarse.wo, ior, options))
     radiance_scale = None
     if coarse_scale is not None:
-        radiance_scale = np.stack([spread(coarse_scale[..., c]) for c in range(3)], -1)
+        radiance_scale = np.stack([grid.spread(coarse_scale[..., c]) for c in range(3)], -1)
     geom = OrbitGeometry(None, wo, {"s_in": s_in, "s_out": model.refract_in(wo, ior), "t_io": t_io})
     return geom, radiance_scale, coat
 
@@ -966,11 +988,12 @@ def fit_rows(capture, row_begin, row_end, options=None, progress=null_progress, 
     keep = sink is None
     sink = output.MemorySink(height, width, row_begin) if keep else sink
     steps = {"pixels": 0, "irls_steps_sum": 0.0, "refine_steps_sum": 0.0}   # running sums, not per pixel
+    stride = smooth_stride(capture)
 
     def fit_one(stack, mask, band_begin, band_end):
         t0 = time.perf_counter()
         signal = stack.reshape(-1, n, 3)
-        smooth = smooth_band_inputs(capture, band_begin, band_end, options, bands.values == "radiance")
+        smooth = smooth_band_inputs(capture, band_begin, band_end, options, bands.values == "radiance", stride)
         if smooth is not None:
             geom, scale, coat = smooth
         else:
@@ -1060,28 +1083,17 @@ def _subtract_coat(signal, geom, ior, options, width, stride=8):
     interpolated linearly between them: it varies over centimetres, not pixels.
     ``signal`` (P, n, 3) is modified in place and returned.
     """
-    def coat_of(wi, wo):
-        return options.coat_weight * model.ggx_coat(wi, wo[:, None, :], ior, options.coat_roughness)
-
     per_pixel = max(geom.wi.shape[0], geom.wo.shape[0])
-    def subtract(coat):
-        for c in range(3):
-            signal[..., c] -= coat
-        return signal
-
     if per_pixel == 1 or width < 4 * stride or per_pixel % width:
-        return subtract(coat_of(geom.wi, geom.wo))
-    rows = per_pixel // width
-    columns = np.unique(np.concatenate([np.arange(0, width, stride), [width - 1]]))
-    pick = (np.arange(rows)[:, None] * width + columns[None, :]).reshape(-1)
-    take = lambda a: a[pick] if a.shape[0] == per_pixel else a  # noqa: E731
-    coarse = coat_of(take(geom.wi), take(geom.wo)).reshape(rows, len(columns), -1)
-    # Linear interpolation along columns, the same weights for every row and light.
-    right = np.clip(np.searchsorted(columns, np.arange(width), side="right"), 1, len(columns) - 1)
-    left = right - 1
-    t = ((np.arange(width) - columns[left]) / (columns[right] - columns[left])).astype(signal.dtype)[None, :, None]
-    coat = coarse[:, left] * (1 - t) + coarse[:, right] * t
-    return subtract(coat.reshape(per_pixel, -1))
+        coat = coat_reflection(geom.wi, geom.wo, ior, options)
+    else:
+        grid = ColumnGrid(per_pixel // width, width, stride)
+        pick = grid.pick()
+        take = lambda a: a[pick] if a.shape[0] == per_pixel else a  # noqa: E731
+        coat = grid.spread(coat_reflection(take(geom.wi), take(geom.wo), ior, options))
+    for c in range(3):
+        signal[..., c] -= coat
+    return signal
 
 
 def _fit_masked(signal, geom, ior, rings, options, mask):

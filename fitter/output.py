@@ -134,10 +134,10 @@ class ReportStats:
 
     def add(self, row_begin, maps):
         self.counts += np.bincount(maps["fit_case"].astype(np.int64).reshape(-1), minlength=len(CASE_NAMES))[:len(CASE_NAMES)]
-        for i in range(len(maps["fit_case"])):
-            if (row_begin + i) % self.step == 0:
-                self.samples[row_begin + i] = (maps["fit_error"][i, ::self.step].copy(),
-                                               maps["fiber_color"][i, ::self.step].copy())
+        first = -row_begin % self.step                  # the band's first row on the sample grid
+        for i in range(first, len(maps["fit_case"]), self.step):
+            self.samples[row_begin + i] = (maps["fit_error"][i, ::self.step].copy(),
+                                           maps["fiber_color"][i, ::self.step].copy())
 
     def sample(self, index):
         rows = [self.samples[row][index] for row in sorted(self.samples)]

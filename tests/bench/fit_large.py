@@ -28,10 +28,7 @@ ROOT = Path(__file__).resolve().parents[2]
 STEP = """
 import sys, time, json
 sys.path.insert(0, {root!r})
-def peak_rss_mb():
-    for line in open("/proc/self/status"):
-        if line.startswith("VmHWM:"):
-            return int(line.split()[1]) / 1024
+from fitter.parallel import peak_rss_mb
 from fitter import fit, rig, simulate, synth
 start = time.perf_counter()
 if {step!r} == "simulate":

@@ -25,17 +25,11 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
-# VmHWM: this process's own peak (ru_maxrss would carry the parent's peak across exec).
-PEAK = """
-def peak_rss_mb():
-    for line in open("/proc/self/status"):
-        if line.startswith("VmHWM:"):
-            return int(line.split()[1]) / 1024
-"""
-
-DECODE = PEAK + """
+# peak_rss_mb: VmHWM, this process's own peak (ru_maxrss would carry the parent's across exec).
+DECODE = """
 import sys, time, json
 sys.path.insert(0, {root!r})
+from fitter.parallel import peak_rss_mb
 from fitter import fit, formats, parallel
 parallel.keep_freed_memory()          # as the fitter's worker processes do
 capture = formats.load_capture({capture!r})
@@ -51,9 +45,10 @@ seconds = time.perf_counter() - start
 print(json.dumps({{"seconds": seconds, "peak_rss_mb": peak_rss_mb()}}))
 """
 
-FIT = PEAK + """
+FIT = """
 import sys, time, json
 sys.path.insert(0, {root!r})
+from fitter.parallel import peak_rss_mb
 from fitter import fit
 options = fit.thesis_options() if {fast} else fit.FitOptions()
 start = time.perf_counter()

@@ -76,7 +76,10 @@ class BlockSums:
         features[..., 7] = 1.0
         features *= observed[..., None]
         columns = np.add.reduceat(features, np.arange(0, self.width, self.stride), axis=1)
-        np.add.at(self.sums, (row_begin + np.arange(len(observed))) // self.stride, columns)
+        # Rows map to block rows in increasing order: sum each run of rows (ufunc.at is slow).
+        blocks = (row_begin + np.arange(len(observed))) // self.stride
+        starts = np.flatnonzero(np.r_[True, blocks[1:] != blocks[:-1]])
+        self.sums[blocks[starts]] += np.add.reduceat(columns, starts, axis=0)
         self.filled = None
 
     def _fill(self):

@@ -106,6 +106,31 @@ def test_streamed_folder_equals_the_in_memory_one(tmp_path):
     assert sorted(p.name for p in (tmp_path / "streamed").iterdir()) == sorted(p.name for p in (tmp_path / "memory").iterdir())
 
 
+def test_fill_block_sums_do_not_depend_on_band_order_or_size():
+    """The matte fill's block sums (fitter.output.BlockSums) with blocks of several rows and
+    columns, from bands that split blocks and arrive in any order, equal per-block sums."""
+    from fitter import output
+    rng = np.random.default_rng(3)
+    height, width = 23, 17
+    u = rng.normal(size=(height, width, 3)).astype(np.float32)
+    width_map = rng.uniform(0.05, 0.4, (height, width)).astype(np.float32)
+    observed = rng.random((height, width)) < 0.7
+    blocks = output.BlockSums(height, width, work_pixels=44)               # 3 x 3 pixel blocks
+    assert blocks.stride == 3                                              # 5-row bands split blocks
+    starts = list(range(0, height, 5))
+    for begin in rng.permutation(starts):              # (the stitched maps arrive in any order)
+        end = min(height, begin + 5)
+        blocks.add(int(begin), u[begin:end], width_map[begin:end], observed[begin:end])
+    for by in range(blocks.sums.shape[0]):
+        for bx in range(blocks.sums.shape[1]):
+            cell = (slice(3 * by, 3 * by + 3), slice(3 * bx, 3 * bx + 3))
+            seen = observed[cell]
+            uu = u[cell].astype(np.float64)[seen]
+            expected = [(uu[:, i] * uu[:, j]).sum() for i, j in output._PAIRS]
+            expected += [np.log(width_map[cell].astype(np.float64)[seen]).sum(), seen.sum()]
+            np.testing.assert_allclose(blocks.sums[by, bx], expected, rtol=1e-6, atol=1e-9)   # (logs in float32)
+
+
 def test_streamed_fit_with_bad_input_leaves_nothing(capture, tmp_path):
     broken, doc = copy_capture(capture, tmp_path / "broken")
     formats.write_image(broken / doc["lights"][7]["file"], np.full((24, 24, 3), np.nan, np.float32), dtype="float")

@@ -5,11 +5,14 @@
 Simulates (once, cached under out/bench/) a SIZE x SIZE capture with 100 LEDs
 (half-float EXR, as a camera pipeline would write), then runs, each in its own
 process so that peak memory is its own:
-- decode only, in one process: every band of every image read exactly as the
-  fitter reads it (``Capture.open_bands().read``), nothing else;
-- decode only, in two processes at once, each reading half of the tiles the
-  fitter's worker processes read (fitter.parallel.tiles): the decode floor of
-  this 2-core machine;
+- decode only (the issue's baseline): every image of the stack read whole
+  with OpenImageIO as half floats and dropped, with one thread and with
+  OpenImageIO's default of one per core;
+- read as the fitter reads, in one process: every band of every image read
+  exactly as the fitter reads it (``Capture.open_bands().read``: the decode
+  in bands plus the layout the fit works on), nothing else; and in two
+  processes at once, each reading half of the tiles the fitter's worker
+  processes read (fitter.parallel.tiles);
 - ``fit --fast`` (thesis method) and ``fit`` (with the model refinement), as
   the command line runs them: worker processes, maps streamed to the folder.
 Peak memory of a fit is its parent's plus each worker's peak (VmHWM).
@@ -41,6 +44,25 @@ with capture.open_bands() as bands:
     for r0, r1 in parts:
         for b in range(r0, r1, rows):
             bands.read(b, min(r1, b + rows))
+seconds = time.perf_counter() - start
+print(json.dumps({{"seconds": seconds, "peak_rss_mb": peak_rss_mb()}}))
+"""
+
+RAW_DECODE = """
+import sys, time, json
+sys.path.insert(0, {root!r})
+import OpenImageIO as oiio
+from fitter.parallel import peak_rss_mb
+from fitter import formats
+capture = formats.load_capture({capture!r})
+oiio.attribute("threads", {threads})
+oiio.attribute("exr_threads", {threads})
+start = time.perf_counter()
+for light in capture.lights:
+    for file, _ in light.sources:
+        image = oiio.ImageInput.open(str(capture.folder / file))
+        image.read_image(0, 0, 0, 3, "half")
+        image.close()
 seconds = time.perf_counter() - start
 print(json.dumps({{"seconds": seconds, "peak_rss_mb": peak_rss_mb()}}))
 """
@@ -97,12 +119,16 @@ def main():
         output = str(ROOT / "out" / "bench" / f"speed_{size}_maps")
         # The best of several runs: this machine is shared, and the minimum is the run
         # least disturbed by other work (decode three times, --fast twice, refined once).
+        raw = {threads: min((run_child(RAW_DECODE.format(root=str(ROOT), capture=capture, threads=threads))
+                             for _ in range(3)), key=lambda r: r["seconds"])["seconds"] for threads in (1, 0)}
         one = min((run_child(DECODE.format(root=str(ROOT), capture=capture, part=0, parts=1)) for _ in range(3)),
                   key=lambda r: r["seconds"])
         # Two at once: the slower one's own reading time (interpreter start-up left out).
         two = min((run_children([DECODE.format(root=str(ROOT), capture=capture, part=k, parts=2) for k in range(2)])[1]
                    for _ in range(3)), key=lambda r: max(c["seconds"] for c in r))
-        row = {"size": size, "lights": args.lights, "pixels": size * size, "decode_s": round(one["seconds"], 2),
+        row = {"size": size, "lights": args.lights, "pixels": size * size,
+               "raw_decode_1thread_s": round(raw[1], 2), "raw_decode_s": round(raw[0], 2),
+               "decode_s": round(one["seconds"], 2),
                "decode_peak_rss_mb": round(one["peak_rss_mb"]), "decode2_s": round(max(c["seconds"] for c in two), 2),
                "decode2_peak_rss_mb": round(sum(c["peak_rss_mb"] for c in two))}
         decode = {"seconds": one["seconds"]}
@@ -111,17 +137,21 @@ def main():
                           for _ in range(2 if fast else 1)), key=lambda r: r["seconds"])
             row[f"{name}_s"] = round(result["seconds"], 2)
             row[f"{name}_px_per_s"] = round(size * size / result["seconds"])
+            row[f"{name}_over_raw_decode_1thread"] = round(result["seconds"] / raw[1], 2)
+            row[f"{name}_over_raw_decode"] = round(result["seconds"] / raw[0], 2)
             row[f"{name}_over_decode"] = round(result["seconds"] / decode["seconds"], 2)
             row[f"{name}_over_decode2"] = round(result["seconds"] / row["decode2_s"], 2)
             row[f"{name}_peak_rss_mb"] = round(result["peak_rss_mb"])
             print(f"# {size}: {name} {result['seconds']:.1f} s", file=sys.stderr)
         results.append(row)
-    print("| capture | decode, 1 process | decode, 2 processes | fit --fast | fit (refined) | peak RSS: decode 1 / 2, fast, full |")
+    print("| capture | decode only, 1 thread / 2 | read as the fitter reads, 1 process / 2 | fit --fast | fit (refined) "
+          "| peak RSS: read 1 / 2, fast, full |")
     print("|---|---|---|---|---|---|")
     for r in results:
-        print(f"| {r['size']} x {r['size']} x {r['lights']} | {r['decode_s']} s | {r['decode2_s']} s | {r['fast_s']} s "
-              f"({r['fast_px_per_s']} px/s; {r['fast_over_decode']}x / {r['fast_over_decode2']}x) | {r['full_s']} s "
-              f"({r['full_px_per_s']} px/s; {r['full_over_decode']}x / {r['full_over_decode2']}x) | "
+        ratios = {name: f"{r[name + '_over_raw_decode_1thread']}x / {r[name + '_over_raw_decode']}x" for name in ("fast", "full")}
+        print(f"| {r['size']} x {r['size']} x {r['lights']} | {r['raw_decode_1thread_s']} / {r['raw_decode_s']} s "
+              f"| {r['decode_s']} / {r['decode2_s']} s | {r['fast_s']} s ({r['fast_px_per_s']} px/s; {ratios['fast']}) "
+              f"| {r['full_s']} s ({r['full_px_per_s']} px/s; {ratios['full']}) | "
               f"{r['decode_peak_rss_mb']} / {r['decode2_peak_rss_mb']}, {r['fast_peak_rss_mb']}, {r['full_peak_rss_mb']} MB |")
     print(json.dumps({"results": results}))
 

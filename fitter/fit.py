@@ -151,20 +151,23 @@ class RingTransform:
     """DFT matrices of one ring's even grid, so that the per-pixel transforms of a
     band are float32 matrix products (much faster than many short FFTs).
 
-    forward: (N, 2F) real, z @ forward = [Re Z, Im Z]; ``evaluate(x, positions)``
-    gives the period-N sequence with spectrum x = [Re, Im] at fractional grid
-    positions (band-limited interpolation).
+    Spectra are (P, 2F) float32 with each frequency's real and imaginary parts
+    side by side, so that ``.view(np.complex64)`` is the complex (P, F)
+    spectrum: z @ forward = Z, and complex arithmetic on it is one pass.
+    ``evaluate(x, positions)`` gives the period-N sequence with spectrum x at
+    fractional grid positions (band-limited interpolation).
     """
 
     def __init__(self, n):
         self.n = n
         self.freq = np.arange(n // 2 + 1)
         angle = 2 * np.pi * np.outer(np.arange(n), self.freq) / n
-        self.forward = np.concatenate([np.cos(angle), -np.sin(angle)], axis=1).astype(np.float32)
+        self.forward = _interleave(np.cos(angle), -np.sin(angle), axis=1).astype(np.float32)
         self.weight = np.full(len(self.freq), 2.0)
         self.weight[0] = 1.0
         if n % 2 == 0:
             self.weight[-1] = 1.0
+        self.omega = (2 * np.pi * self.freq / n).astype(np.float32)
         self._inverse = {}
 
     def inverse(self, positions):
@@ -172,11 +175,11 @@ class RingTransform:
         if key not in self._inverse:
             angle = 2 * np.pi * np.outer(self.freq, positions) / self.n
             w = (self.weight / self.n)[:, None]
-            self._inverse[key] = np.concatenate([w * np.cos(angle), -w * np.sin(angle)], axis=0).astype(np.float32)
+            self._inverse[key] = _interleave(w * np.cos(angle), -w * np.sin(angle), axis=0).astype(np.float32)
         return self._inverse[key]
 
     def spectrum(self, z):
-        """[Re, Im] (P, 2F) of real rows z (P, N)."""
+        """The complex spectrum (P, 2F) of real rows z (P, N), interleaved."""
         return z @ self.forward
 
     def evaluate(self, spectrum, positions):
@@ -193,45 +196,44 @@ class RingTransform:
     @property
     def even_columns(self):
         even = np.flatnonzero(self.freq % 2 == 0)
-        return np.concatenate([even, len(self.freq) + even])
+        return np.stack([2 * even, 2 * even + 1], -1).reshape(-1)
 
     def slope_terms(self, spectrum, scale=1.0):
-        """Per-pixel coefficients for :meth:`derivatives` of ``scale`` times a spectrum (P, 2F)."""
-        f = len(self.freq)
-        factor = (scale * self.weight / self.n * (2 * np.pi * self.freq / self.n)).astype(np.float32)
-        return spectrum[:, :f] * factor, spectrum[:, f:] * factor
+        """Per-pixel complex coefficients (P, F) for :meth:`derivatives` of ``scale`` times a spectrum."""
+        factor = (scale * self.weight / self.n * self.omega).astype(np.float32)
+        return spectrum.view(np.complex64) * factor
 
     def derivatives(self, terms, s):
         """d/ds and d^2/ds^2 of the sequence at per-pixel positions s (P,), given its
-        :meth:`slope_terms`. The sequence is sum re cos(w s) - im sin(w s)."""
-        omega = (2 * np.pi * self.freq / self.n).astype(np.float32)
-        re, im = terms
-        angle = omega[None, :] * s.astype(np.float32)[:, None]
-        cos, sin = np.cos(angle), np.sin(angle, out=angle)
-        first = -(np.einsum("pf,pf->p", re, sin) + np.einsum("pf,pf->p", im, cos))
-        sin *= omega
-        cos *= omega
-        second = np.einsum("pf,pf->p", im, sin) - np.einsum("pf,pf->p", re, cos)
+        :meth:`slope_terms` T. The sequence is Re sum x e^(i w s), so with T = x w
+        (and the weights): d/ds = -Im sum T e^(i w s), d^2/ds^2 = -Re sum T w e^(i w s)."""
+        angle = self.omega[None, :] * s.astype(np.float32)[:, None]
+        turn = np.empty(angle.shape, np.complex64)
+        np.cos(angle, out=turn.real)
+        np.sin(angle, out=turn.imag)
+        turn *= terms
+        first = -turn.imag.sum(axis=-1)
+        second = -(turn.real @ self.omega)
         return first.astype(np.float64), second.astype(np.float64)
 
 
+def _interleave(re, im, axis):
+    """Arrays re, im of one shape -> their columns (axis 1) or rows (axis 0) alternating."""
+    out = np.stack([re, im], axis=axis + 1)
+    shape = list(re.shape)
+    shape[axis] *= 2
+    return out.reshape(shape)
+
+
 def _complex_square(x):
-    """[Re, Im] halves (P, 2F) -> the square of each complex value, same layout."""
-    f = x.shape[-1] // 2
-    re, im = x[:, :f], x[:, f:]
-    out = np.empty_like(x)
-    np.multiply(re, re, out=out[:, :f])
-    out[:, :f] -= im * im
-    np.multiply(re, im, out=out[:, f:])
-    out[:, f:] *= 2.0
-    return out
+    """Interleaved complex values (P, 2F) -> the square of each, same layout."""
+    c = x.view(np.complex64)
+    return np.square(c).view(np.float32)
 
 
 def _complex_product(x, y):
-    """[Re, Im] halves of x and y (..., 2F) -> their product, same layout."""
-    f = x.shape[-1] // 2
-    xr, xi, yr, yi = x[..., :f], x[..., f:], y[..., :f], y[..., f:]
-    return np.concatenate([xr * yr - xi * yi, xr * yi + xi * yr], axis=-1)
+    """Interleaved complex x and y (..., 2F) -> their product, same layout."""
+    return (x.view(np.complex64) * y.view(np.complex64)).view(np.float32)
 
 
 def _gather_or_resample(grey, indices, matrix):
@@ -329,25 +331,32 @@ def symmetry_axis(grey, rings, samples=0, penalty=0.5, newton_steps=2):
 
 # --------------------------------------------------------------------------- IRLS Gaussian (Guo 2011)
 
-def top_indices(y, keep):
-    """Column indices (P, keep) of the ``keep`` largest values of each row of y (P, n),
-    in increasing order of value, the largest last.
+def sorted_indices(y):
+    """Column indices (P, n) that sort each row of y (P, n) increasingly.
 
-    float32 rows are ranked by one vectorised sort of their bit patterns with
-    each column's index in the lowest mantissa bits (much faster than
-    argpartition; values closer than 2^-16 relative may swap, which no fit
-    notices). Negative values rank below positive ones, in no fixed order.
+    float32 rows are ranked by one vectorised sort of their bit patterns (made
+    monotone for negative values) with each column's index in the lowest
+    mantissa bits: much faster than argsort or argpartition. Values closer
+    than 2^-16 relative may swap, which no fit notices.
     """
     n = y.shape[1]
     bits = max(1, (n - 1).bit_length())
     if y.dtype != np.float32 or bits > 12:
-        top = np.argpartition(y, n - keep, axis=-1)[:, n - keep:]
-        return np.take_along_axis(top, np.argsort(np.take_along_axis(y, top, axis=-1), axis=-1), axis=-1)
+        return np.argsort(y, axis=-1, kind="stable")
     low = (1 << bits) - 1
-    key = np.ascontiguousarray(y).view(np.int32) & np.int32(~low)
+    key = np.ascontiguousarray(y).view(np.int32)
+    key = key ^ ((key >> 31) & np.int32(0x7FFFFFFF))      # negative floats: reverse their order
+    key &= np.int32(~low)
     key |= np.arange(n, dtype=np.int32)
     key.sort(axis=-1)
-    return key[:, n - keep:] & np.int32(low)
+    key &= np.int32(low)
+    return key
+
+
+def top_indices(y, keep):
+    """Column indices (P, keep) of the ``keep`` largest values of each row of y (P, n),
+    in increasing order of value, the largest last (see :func:`sorted_indices`)."""
+    return sorted_indices(y)[:, y.shape[1] - keep:]
 
 
 def _solve_normal(s, t, ridge):
@@ -366,7 +375,7 @@ def _solve_normal(s, t, ridge):
 
 
 @np.errstate(over="ignore", invalid="ignore", divide="ignore")
-def irls_gaussian(x, y, iterations=10, tolerance=0.01, kappa=-1e-3, keep=40):
+def irls_gaussian(x, y, iterations=10, tolerance=0.01, kappa=-1e-3, keep=40, top=None):
     """Fit y ~ A exp(-(x - mu)^2 / (2 sigma^2)) by Guo's iteratively reweighted
     log-parabola fit: weights y^2 first, then the previous fit's values squared;
     c < 0 enforced by re-solving with c = kappa; at most ``iterations`` steps,
@@ -378,12 +387,12 @@ def irls_gaussian(x, y, iterations=10, tolerance=0.01, kappa=-1e-3, keep=40):
     weights y^2 the others weigh nothing (a 1e-2 smaller value weighs 1e-4).
     The parabola is fitted in x - x_peak (x at the brightest sample), which
     keeps the float32 moments well conditioned; the pixels still iterating are
-    compacted as others finish. Returns mu, sigma, amplitude (P,) and the
-    number of steps taken (P,).
+    compacted once many others have finished. ``top``: :func:`top_indices` of y,
+    if known. Returns mu, sigma, amplitude (P,) and the number of steps taken (P,).
     """
     pixels, n = x.shape
     if keep and n > keep:
-        top = top_indices(y, keep)
+        top = top_indices(y, keep) if top is None else top[:, top.shape[1] - keep:]
         flat = (top + (np.arange(pixels) * n)[:, None]).reshape(-1)
         x = x.reshape(-1)[flat].reshape(pixels, keep)
         y = y.reshape(-1)[flat].reshape(pixels, keep)
@@ -403,6 +412,7 @@ def irls_gaussian(x, y, iterations=10, tolerance=0.01, kappa=-1e-3, keep=40):
     coef = np.zeros((pixels, 3))
     steps = np.zeros(pixels, np.int32)
     index = np.arange(pixels)                    # the pixels of the working arrays
+    active = None                                # which of them still iterate (None: all)
     previous = coef
     for _ in range(iterations):
         wl = weight * log_y
@@ -426,8 +436,12 @@ def irls_gaussian(x, y, iterations=10, tolerance=0.01, kappa=-1e-3, keep=40):
         xc = centre[index]
         solution = np.stack([a - b * xc + c * xc * xc, b - 2 * c * xc, c], -1)
         change = np.max(np.abs(solution - previous) / (np.abs(solution) + 1e-3), axis=-1)
-        coef[index] = solution
-        steps[index] += 1
+        if active is None:
+            coef[index] = solution
+            steps[index] += 1
+        else:                                    # finished pixels still in the arrays keep their fit
+            coef[index[active]] = solution[active]
+            steps[index[active]] += 1
         fitted = c.astype(np.float32)[:, None] * x
         fitted += b.astype(np.float32)[:, None]
         fitted *= x
@@ -438,15 +452,19 @@ def irls_gaussian(x, y, iterations=10, tolerance=0.01, kappa=-1e-3, keep=40):
         residual = np.sqrt(np.einsum("pk,pk->p", diff, diff).astype(np.float64)) / y_norm
         np.multiply(fitted, fitted, out=weight)
         going = ~((residual < tolerance) | (change < 1e-3))
-        if not going.any():
+        if active is not None:
+            going &= active
+        count = np.count_nonzero(going)
+        if not count:
             break
-        if not going.all():
-            index, previous = index[going], solution[going]
+        # Copying every array costs about as much as a step: compact only once many have finished.
+        if count < 0.75 * len(going):
+            index, previous, active = index[going], solution[going], None
             powers = [v[going] for v in powers]
             x, x2 = powers[0], powers[1]
             y, log_y, weight, positive, y_norm = (v[going] for v in (y, log_y, weight, positive, y_norm))
         else:
-            previous = solution
+            previous, active = solution, (None if count == len(going) else going)
     a, b, c = coef[:, 0], coef[:, 1], coef[:, 2]
     mu = -b / (2 * c)
     sigma = np.sqrt(-1.0 / (2 * c))
@@ -630,16 +648,19 @@ def fit_band(signal, geom, ior, rings, options):
     every = np.array_equal(np.sort(orbit), np.arange(grey.shape[1]))   # the usual case: one ring (order is free)
     orbit_grey = grey if every else grey[:, orbit]
     k = max(1, int(round(options.baseline_percentile / 100 * (orbit_grey.shape[1] - 1))))
-    baseline = np.sort(orbit_grey, axis=-1)[:, k:k + 1]           # (a vectorised sort beats partition here)
+    # One sort gives the baseline and the IRLS's brightest samples (y keeps grey's order).
+    order = sorted_indices(orbit_grey)
+    baseline = np.take_along_axis(orbit_grey, order[:, k:k + 1], axis=-1)
     y = orbit_grey - baseline
     s_orbit = s_in if every else s_in[:, orbit]
     sx = s_orbit[..., 0] + s_out[:, None, 0]
     sy = s_orbit[..., 1] + s_out[:, None, 1]
-    q = np.broadcast_to(s_orbit[..., 2] + s_out[:, None, 2], y.shape).mean(axis=-1)
+    q = np.broadcast_to(s_orbit[..., 2].mean(axis=-1), y.shape[:1]) + s_out[:, 2]
     best = None
     for azimuth in candidates:
         x = sx * np.cos(azimuth).astype(np.float32)[:, None] + sy * np.sin(azimuth).astype(np.float32)[:, None]
-        mu, sigma, amplitude, steps = irls_gaussian(x, y, options.irls_iterations, options.irls_tolerance)
+        mu, sigma, amplitude, steps = irls_gaussian(x, y, options.irls_iterations, options.irls_tolerance,
+                                                    top=order)
         # psi_h ~ cos(el) (x + q tan(el)): the peak sits at x = -q tan(el), width sigma = beta / cos(el).
         elevation = np.clip(np.arctan2(-mu, q), -ELEVATION_LIMIT, ELEVATION_LIMIT)
         beta = np.clip(sigma * np.cos(elevation), *BETA_RANGE)
@@ -650,31 +671,35 @@ def fit_band(signal, geom, ior, rings, options):
         starts = [elevation] + [np.full_like(elevation, math.radians(e)) for e in options.elevation_starts_deg]
         for start in starts:
             lobe, _, psi_h = lobe_and_gradient(s_in, s_out, azimuth, start, np.log(beta), gradient=False)
-            k_d, k_f, rss = solve_colours(signal, diffuse_basis, t_io * lobe, energy, moments=moments)
+            fiber_basis = t_io * lobe
+            k_d, k_f, rss = solve_colours(signal, diffuse_basis, fiber_basis, energy, moments=moments)
             trial = dict(azimuth=azimuth, elevation=start, log_beta=np.log(beta), k_d=k_d, k_f=k_f, rss=rss,
-                         steps=steps, lobe=lobe, psi_h=psi_h)
+                         steps=steps, lobe=lobe, psi_h=psi_h, fiber_basis=fiber_basis)
             if best is None:
                 best = trial
             else:
                 better = rss < best["rss"]
                 # The (P, n) lobe of the winners is evaluated again below, not merged per trial.
                 best = {key: np.where(better.reshape((-1,) + (1,) * (val.ndim - 1)), val, best[key])
-                        for key, val in trial.items() if key not in ("lobe", "psi_h")}
+                        for key, val in trial.items() if key not in ("lobe", "psi_h", "fiber_basis")}
 
     params = np.stack([best["azimuth"], best["elevation"], best["log_beta"]], -1).astype(np.float64)
     k_d, k_f, rss = best["k_d"], best["k_f"], best["rss"]
-    if "lobe" in best:
-        lobe, psi_h = best["lobe"], best["psi_h"]           # one trial only (the thesis method)
+    if "lobe" in best:                                      # one trial only (the thesis method)
+        lobe, psi_h, fiber_basis = best["lobe"], best["psi_h"], best["fiber_basis"]
     else:
         lobe, _, psi_h = lobe_and_gradient(s_in, s_out, best["azimuth"], best["elevation"], best["log_beta"],
                                            gradient=False)
+        fiber_basis = None
     refine_steps = np.zeros(signal.shape[0], np.int32)
     if options.refine_iterations > 0:
         params, k_d, k_f, rss, refine_steps, lobe, psi_h = refine(
             signal, energy, s_in, s_out, t_io, diffuse_basis, params, k_d, k_f, rss, lobe, psi_h,
             options.refine_iterations)
-
-    fiber_signal = (k_f.mean(-1)[:, None] * t_io * lobe).max(axis=-1)
+        fiber_basis = None
+    # k_f >= 0, so the brightest fiber term is k_f times the basis's maximum.
+    fiber_peak = (t_io * lobe if fiber_basis is None else fiber_basis).max(axis=-1)
+    fiber_signal = k_f.mean(-1) * fiber_peak
     level = np.maximum(grey.mean(axis=-1), 1e-12)
     rms = np.sqrt(rss / (signal.shape[1] * 3))
     fit_case = np.where(fiber_signal < 0.05 * level, FIT_DIFFUSE,

@@ -43,6 +43,37 @@ def test_symmetry_axis_of_a_mirrored_signal(axis_deg):
     assert abs(diff) < 0.05
 
 
+def test_sorted_indices_rank_negative_and_positive_values():
+    """The bit-pattern sort (fit.sorted_indices) orders rows like a sort, negative values
+    included (only values within 2^-16 relative may swap), and top_indices gives the
+    largest values, the largest last."""
+    rng = np.random.default_rng(5)
+    y = rng.normal(size=(300, 100)).astype(np.float32)      # half of them negative
+    order = fit.sorted_indices(y)
+    np.testing.assert_array_equal(np.sort(order, axis=-1), np.broadcast_to(np.arange(100), y.shape))
+    np.testing.assert_allclose(np.take_along_axis(y, order, -1), np.sort(y, axis=-1), rtol=2 ** -15, atol=1e-30)
+    top = np.take_along_axis(y, fit.top_indices(y, 40), -1)
+    np.testing.assert_allclose(top, np.sort(y, axis=-1)[:, 60:], rtol=2 ** -15)
+
+
+def test_ring_transform_interpolates_and_differentiates_its_sequence():
+    """RingTransform: evaluate() reproduces a band-limited sequence between grid points, and
+    derivatives() gives its first and second derivatives there (against the formula)."""
+    n = 100
+    dft = fit.RingTransform(n)
+    k = np.arange(n)
+    signal = lambda s: 0.3 + np.cos(2 * np.pi * 3 * s / n + 0.4) + 0.5 * np.sin(2 * np.pi * 7 * s / n)
+    spectrum = dft.spectrum(signal(k).astype(np.float32)[None])
+    positions = np.array([0.25, 17.6, 63.3])
+    np.testing.assert_allclose(dft.evaluate(spectrum, positions)[0], signal(positions), atol=2e-5)
+    w3, w7 = 2 * np.pi * 3 / n, 2 * np.pi * 7 / n
+    first = lambda s: -w3 * np.sin(w3 * s + 0.4) + 0.5 * w7 * np.cos(w7 * s)
+    second = lambda s: -w3 ** 2 * np.cos(w3 * s + 0.4) - 0.5 * w7 ** 2 * np.sin(w7 * s)
+    d1, d2 = dft.derivatives(dft.slope_terms(np.repeat(spectrum, 3, 0)), positions)
+    np.testing.assert_allclose(d1, first(positions), atol=2e-5)
+    np.testing.assert_allclose(d2, second(positions), atol=2e-5)
+
+
 def test_ring_resampling_handles_gaps():
     az = np.radians(np.concatenate([np.arange(0, 300, 5.0)]))
     matrix, mask, g0 = fit.resample_ring(az)

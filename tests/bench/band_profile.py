@@ -19,6 +19,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 from fitter import fit, formats, parallel  # noqa: E402
+from fit_speed import cached_capture  # noqa: E402  (this folder is on sys.path)
 
 STAGES = [
     ("read (decode + colour planes)", "calibrate.py", "read"),
@@ -38,11 +39,8 @@ def main():
     parser.add_argument("--bands", type=int, default=10)
     parser.add_argument("--full", action="store_true", help="the refined fit instead of --fast")
     args = parser.parse_args()
-    folder = ROOT / "out" / "bench" / "speed_1024_100"
-    if not (folder / "capture.json").is_file():
-        sys.exit(f"{folder}: run tests/bench/fit_speed.py first")
     parallel.keep_freed_memory()
-    capture = formats.load_capture(folder)
+    capture = formats.load_capture(cached_capture())
     options = fit.FitOptions() if args.full else fit.thesis_options()
     rows = fit.band_rows(capture, options)
     fit.fit_rows(capture, 0, rows, options, overlap=False)              # warm up

@@ -97,6 +97,14 @@ def run_child(code):
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
+def cached_capture(size=1024, lights=100):
+    """The capture ``ensure_capture`` made, for the benches that time parts of its fit."""
+    folder = ROOT / "out" / "bench" / f"speed_{size}_{lights}"
+    if not (folder / "capture.json").is_file():
+        sys.exit(f"{folder}: run tests/bench/fit_speed.py first")
+    return folder
+
+
 def ensure_capture(size, lights):
     folder = ROOT / "out" / "bench" / f"speed_{size}_{lights}"
     if not (folder / "capture.json").is_file():

@@ -745,14 +745,24 @@ def refine(signal, energy, s_in, s_out, t_io, diffuse_basis, params, k_d, k_f, r
     dd_all, dy_all = diffuse_moments(signal, diffuse_basis)
     # Matte pixels (no fiber colour) have no highlight to refine.
     active = np.flatnonzero(k_f.max(axis=-1) > 0)
+    work, live = None, None          # the pixels of the working arrays, which of them still step
     for _ in range(iterations):
         if active.size == 0:
             break
-        y, e = take_pixels(signal, active), energy[active]
-        si, so, t, db = per_pixel(s_in, active), per_pixel(s_out, active), per_pixel(t_io, active), per_pixel(diffuse_basis, active)
-        p, kd, kf, r0 = params[active], k_d[active], k_f[active], rss[active]
-        dd, dy, lam = dd_all[active], dy_all[active], damping[active]
-        count = active.size
+        # Gathering the (A, n) arrays costs about a fifth of a step: the working set
+        # keeps finished pixels (stepped, not stored) until a quarter has finished.
+        if work is None or active.size < 0.75 * work.size:
+            work = active
+            if work.size == pixels:
+                y, si, so, t, db = signal, s_in, s_out, t_io, diffuse_basis
+            else:
+                y, si, so, t, db = (take_pixels(signal, work), per_pixel(s_in, work), per_pixel(s_out, work),
+                                    per_pixel(t_io, work), per_pixel(diffuse_basis, work))
+            e, dd, dy = energy[work], dd_all[work], dy_all[work]
+            live = np.ones(work.size, bool)
+        p, kd, kf, r0 = params[work], k_d[work], k_f[work], rss[work]
+        lam = damping[work]
+        count = work.size
         current, grad, _ = lobe_and_gradient(si, so, p[:, 0], p[:, 1], p[:, 2])
         f = t * current                                                    # (A, n)
         # The basis of the normal equations, one contiguous (A, n) plane each:
@@ -793,15 +803,17 @@ def refine(signal, energy, s_in, s_out, t_io, diffuse_basis, params, k_d, k_f, r
         trial_lobe, _, trial_psi_h = lobe_and_gradient(si, so, trial[:, 0], trial[:, 1], trial[:, 2], gradient=False)
         trial_kd, trial_kf, trial_rss = solve_colours(y, db, t * trial_lobe, e, moments=(dd, dy))
         better = trial_rss < r0
-        won = np.flatnonzero(better)
-        keep = active[won]
+        won = np.flatnonzero(better & live)
+        keep = work[won]
         params[keep], k_d[keep], k_f[keep], rss[keep] = trial[won], trial_kd[won], trial_kf[won], trial_rss[won]
         lobe[keep], psi_h[keep] = trial_lobe[won], trial_psi_h[won]
-        damping[active] = np.clip(np.where(better, lam / 5, lam * 5), 1e-9, 1e9)
-        failures[active] = np.where(better, 0, failures[active] + 1)
+        stepped, better = work[live], better[live]
+        damping[stepped] = np.clip(np.where(better, lam[live] / 5, lam[live] * 5), 1e-9, 1e9)
+        failures[stepped] = np.where(better, 0, failures[stepped] + 1)
         steps[keep] += 1
-        converged = (better & (r0 - trial_rss < 1e-5 * r0)) | (failures[active] >= 3)
-        active = active[~converged]
+        converged = (better & (r0[live] - trial_rss[live] < 1e-5 * r0[live])) | (failures[stepped] >= 3)
+        live[np.flatnonzero(live)[converged]] = False
+        active = work[live]
     return params, k_d, k_f, rss, steps, lobe, psi_h
 
 

@@ -235,6 +235,40 @@ def test_mask_gives_the_unmasked_fit_inside(tmp_path):
     assert np.all(masked.diffuse[~inside] == 0)
 
 
+def test_refinement_of_a_pixel_does_not_depend_on_the_others(tmp_path):
+    """fit.refine steps every pixel on its own: refining a subset of a band's pixels gives
+    exactly what refining the whole band gives them, though the whole band's working
+    arrays keep pixels that have finished (until a quarter of them have) and the
+    subset's do not."""
+    simulate_capture(tmp_path / "cap", "walnut", size=24, noise=0.02)
+    capture = formats.load_capture(tmp_path / "cap")
+    with capture.open_bands() as bands:
+        signal = np.ascontiguousarray(bands.read(0, 24).reshape(24 * 24, -1, 3).transpose(2, 0, 1)).transpose(1, 2, 0)
+    geom, _ = fit.band_geometry(capture, 0, 24, scale=False)
+    rng = np.random.default_rng(2)
+    pixels = signal.shape[0]
+    params = np.stack([rng.uniform(0, np.pi, pixels), rng.uniform(-0.3, 0.3, pixels),
+                       np.log(rng.uniform(0.05, 0.3, pixels))], -1)
+
+    def refined(index):
+        sub = geom.subset(index) if geom.wi.shape[0] > 1 else geom
+        s_in, s_out = sub.refracted(capture.ior)
+        t_io = sub.transmittance(capture.ior).astype(np.float32)
+        diffuse = t_io / np.float32(np.pi)
+        y, p = signal[index], params[index]
+        energy = fit.signal_energy(y)
+        lobe, _, psi_h = fit.lobe_and_gradient(s_in, s_out, p[:, 0], p[:, 1], p[:, 2], gradient=False)
+        k_d, k_f, rss = fit.solve_colours(y, diffuse, t_io * lobe, energy)
+        return fit.refine(y, energy, s_in, s_out, t_io, diffuse, p, k_d, k_f, rss, lobe, psi_h, 8)
+
+    whole = refined(np.arange(pixels))
+    subset = rng.choice(pixels, pixels // 3, replace=False)
+    part = refined(np.sort(subset))
+    assert (whole[4] > 3).any() and len(set(whole[4].tolist())) > 3      # pixels finish at different steps
+    for a, b in zip(whole, part):
+        np.testing.assert_array_equal(a[np.sort(subset)], b)
+
+
 def test_lobe_gradient_matches_finite_differences():
     """d lobe / d(azimuth, elevation, log width) of fit.lobe_and_gradient (the LM steps'
     Jacobian) against central differences, per-pixel geometry, float64."""

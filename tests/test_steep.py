@@ -60,3 +60,38 @@ def test_anyview_rerender_error_sees_what_the_overhead_camera_misses():
     assert np.median(error) > 0.05
     # The overhead camera under held-out lights sees the same turn as a smaller error.
     assert np.median(evaluate.rerender_error(moved, narrow)) < 0.5 * np.median(error)
+
+
+def test_steep_fit_reaches_the_residual_of_the_truth(tmp_path):
+    """The search finds the basin: where a steep fiber's fit differs from the truth, the truth does
+    not fit the data better (its axis and width, colours solved as the fitter solves them). Without
+    the tail search 9% of these pixels have a truth with less than 0.84 of the fit's residual (two
+    noise spreads; issue 14: 87% of the failing pixels, 1.9x lower); with it none does
+    (tests/bench/steep_diagnosis.py)."""
+    from fitter import formats
+    from fitter.fitting.orbit import _subtract_coat
+    from fitter.pipeline.rows import read_orbit
+
+    truth = simulate_capture(tmp_path / "cap", STEEP, size=32, noise=0.02)
+    options = fitting.FitOptions()
+    maps, _ = pipeline.fit_capture(tmp_path / "cap", None, options)
+    capture = formats.load_capture(tmp_path / "cap")
+    signal, geom = read_orbit(capture)
+    signal = _subtract_coat(signal, geom, capture.ior, options, capture.width)
+    s_in, s_out = geom.refracted(capture.ior)
+    t_io = geom.transmittance(capture.ior).astype(np.float32)
+    energy = fitting.signal_energy(signal)
+
+    def rss_at(m):
+        u = m.fiber_direction.reshape(-1, 3).astype(np.float64)
+        az, el = np.arctan2(u[:, 1], u[:, 0]), np.arcsin(np.clip(u[:, 2], -1, 1))
+        lobe, _, _ = fitting.lobe_and_gradient(s_in, s_out, az, el, np.log(m.highlight_width.reshape(-1)),
+                                               gradient=False)
+        return fitting.solve_colours(signal, t_io / np.float32(np.pi), t_io * lobe, energy)[2]
+
+    fiber = (truth.fiber_color.mean(-1) > 0).reshape(-1)
+    ratio = (rss_at(truth) / rss_at(maps))[fiber]
+    spread = np.sqrt(2.0 / (3 * signal.shape[1]))          # a residual's noise spread, relative
+    assert np.mean(ratio < 1 - 2 * spread) < 0.003
+    # ... and the fit is at the noise floor: the truth's residual is not systematically lower.
+    assert np.median(ratio) > 0.99

@@ -2,8 +2,8 @@
 
     .venv/bin/python tests/bench/fit_accuracy.py [--size 96] [--noise 0.02]
 
-Each case simulates a preset under 100 LEDs on one ring at 60 degrees with the
-given noise, fits it with the thesis method alone (--fast) and with the
+Each case simulates a preset under 100 LEDs on one ring at 60 degrees (one case adds a
+second ring) with the given noise, fits it with the thesis method alone (--fast) and with the
 model refinement, and scores the maps against the truth over the case's
 pixels: fiber-axis angle error (sign-invariant) median and p95, highlight
 width / k_d / k_f relative error medians, and the share of pixels whose
@@ -27,6 +27,7 @@ from lab import evaluate
 from fitter import fitting, pipeline
 from fitter.sim import rig, simulate, synth
 
+STEEP_22_28 = dataclasses.replace(synth.NOISE_PRESETS["steep"], slope_deg=(20.0, 30.0))
 CASES = {
     # name: (preset, rig options, pitch, which pixels are scored)
     "oak, planar": ("oak", {}, 1e-5, "planar"),
@@ -37,7 +38,10 @@ CASES = {
                                                       intensity=0.05), 5e-4, "planar"),
     "tilted 10-28 deg": ("tilted", {}, 1e-5, "all"),
     "steep 10-30 deg": ("steep", {}, 1e-5, "all"),
-    "steep 22-28 deg": (dataclasses.replace(synth.NOISE_PRESETS["steep"], slope_deg=(20.0, 30.0)), {}, 1e-5, "all"),
+    "steep 22-28 deg": (STEEP_22_28, {}, 1e-5, "all"),
+    # One ring cannot fix these axes (tests/bench/steep_diagnosis.py); a grazing second ring can.
+    "steep 22-28 deg, + 50 LEDs at 75": (STEEP_22_28, dict(rings=[rig.Ring(count=100, incidence_deg=60),
+                                                                  rig.Ring(count=50, incidence_deg=75)]), 1e-5, "all"),
     "maple, curly figure": ("maple", {}, 1e-5, "all"),
     "mahogany, ribbon figure": ("mahogany", {}, 1e-5, "all"),
 }

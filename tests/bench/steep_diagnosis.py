@@ -1,6 +1,6 @@
 """Steep fibers (issue 14, section 1): is a failing pixel a search failure or an identifiability limit?
 
-    .venv/bin/python tests/bench/steep_diagnosis.py [--size 96] [--seed 0] [--second-ring 50:75]
+    .venv/bin/python tests/bench/steep_diagnosis.py [--size 96] [--seed 0] [--second-ring 50:75] [--noise 0.02]
 
 Simulates the accuracy bench's "steep 22-28" sample (the `steep` preset with slopes 20-30 degrees,
 2% noise, 100 LEDs on one ring at 60 degrees), fits it (FitOptions()), and for the pixels that
@@ -8,11 +8,11 @@ re-render more than 5% off from any view (lab.evaluate.anyview_rerender_error) c
 residual of the fitted parameters with that of the true ones, on the very signal the fitter saw
 (coat subtracted): truth's axis and width with its colours solved (as the fitter solves them),
 truth's full parameters (its own colours), and the fit refined from the truth (a perfect search),
-with and without the fitter's pooling of steep axes. A pixel whose
+with and without the fitter's pooling of steep axes, and refined under weights of the relative noise. A pixel whose
 truth is lower by more than twice the noise spread of a residual (sqrt(2 / (3 n)) of it) is a
 search failure; one whose fit is at or below truth is not decided by the data. The same under the
-simulator's own noise model (chi^2 with sigma 2% of the clean value). Then the same
-sample under the same ring plus a second one (COUNT:INC) is fitted and scored. Prints one JSON line.
+simulator's own noise model (chi^2 with sigma the noise times the clean value). Then the same
+sample under the same ring plus a second one (COUNT:INC) is diagnosed the same way. Prints one JSON line.
 """
 import argparse
 import dataclasses
@@ -76,16 +76,14 @@ def share(mask, within):
     return float(np.mean(mask[within])) if within.any() else None
 
 
-def run(size, seed, second_ring, work):
-    truth = synth.synthesize(STEEP, seed, size, size, 1e-5)
-    folder = Path(work) / "one"
-    simulate.simulate(truth, rig.Rig(width=size, height=size, seed=seed), simulate.Noise(relative=NOISE, seed=seed),
-                      folder, dtype="float")
+def diagnose(folder, truth, noise):
+    """The fit of the capture ``folder`` against ``truth``: scores and residuals (a dict)."""
     options = fitting.FitOptions()
     maps, _ = pipeline.fit_capture(folder, None, options)
     fiber = (truth.fiber_color.mean(-1) > 0).reshape(-1)
     anyview = evaluate.anyview_rerender_error(maps, truth).reshape(-1)
     failing = fiber & (anyview >= 0.05)
+    median = lambda a: float(np.median(a[failing])) if failing.any() else None  # noqa: E731
     data = band_data(formats.load_capture(folder), options)
     n = data.signal.shape[1]
     spread = math.sqrt(2.0 / (3 * n))
@@ -95,49 +93,56 @@ def run(size, seed, second_ring, work):
     clean = model_signal(data, true_params, truth.diffuse.reshape(-1, 3).astype(np.float64),
                          truth.fiber_color.reshape(-1, 3).astype(np.float64))
     true_rss = np.sum((data.signal - clean) ** 2, axis=(1, 2))
-    # The simulator's noise is relative (2% of each value): its own likelihood, chi^2 with that sigma.
-    sigma = NOISE * np.abs(clean) + 1e-12
+    # The simulator's noise is relative (a share of each value): its own likelihood, chi^2 with that sigma.
+    sigma = noise * np.abs(clean) + 1e-12
     chi2 = lambda m: np.sum(((data.signal - m) / sigma) ** 2, axis=(1, 2))  # noqa: E731
     chi2_fit, chi2_truth = chi2(model_signal(data, fitted.params, fitted.k_d, fitted.k_f)), chi2(clean)
+    any_of = lambda fit: evaluate.anyview_rerender_error(maps_from(truth, fit), truth).reshape(-1)  # noqa: E731
     from_truth = fitting.refine(data, at_truth, 8)
-    from_truth_any = evaluate.anyview_rerender_error(maps_from(truth, from_truth), truth).reshape(-1)
+    # The same under weights of the relative noise (1 / the clean grey value per sample): an estimator
+    # closer to the simulator's likelihood than plain least squares.
+    w = (1.0 / np.maximum(clean.mean(-1), 1e-6)).astype(np.float32)
+    weighted = fitting.BandData((data.signal * w[..., None]).astype(np.float32), None, data.s_in, data.s_out,
+                                data.t_io * w, data.diffuse_basis * w)
+    weighted.energy = fitting.signal_energy(weighted.signal)
+    from_truth_w = fitting.refine(weighted, fit_at(weighted, true_params), 8)
     # A perfect search, then the fitter's own pooling of steep axes (fitting.pool_axes).
-    pooled, _ = fitting.pool_axes(data, from_truth, size, options)
-    pooled_any = evaluate.anyview_rerender_error(maps_from(truth, pooled), truth).reshape(-1)
-    ratio = at_truth.rss / np.maximum(fitted.rss, 1e-30)
-    search = failing & (at_truth.rss < fitted.rss * (1 - 2 * spread))
-    undecided = failing & (fitted.rss <= at_truth.rss * (1 + 2 * spread))
-    out = {"size": size, "seed": seed, "fiber_pixels": int(fiber.sum()), "failing_pixels": int(failing.sum()),
+    pooled, _ = fitting.pool_axes(data, from_truth, truth.width, options)
+    out = {"lights": n, "fiber_pixels": int(fiber.sum()), "failing_pixels": int(failing.sum()),
            "anyview_under_5pct": share(anyview < 0.05, fiber), "anyview_under_15pct": share(anyview < 0.15, fiber),
+           "fiber_deg_p95": float(np.percentile(evaluate.fiber_angle_deg(
+               maps.fiber_direction, truth.fiber_direction).reshape(-1)[fiber], 95)),
            "rss_spread": spread,
-           "failing_truth_clearly_lower": share(search, failing),
-           "failing_fit_at_or_below_truth_within_noise": share(undecided, failing),
-           "failing_median_truth_over_fit_rss": float(np.median(ratio[failing])) if failing.any() else None,
-           "failing_median_true_colours_over_fit_rss": float(np.median((true_rss / fitted.rss)[failing]))
-           if failing.any() else None,
-           "failing_median_chi2_fit": float(np.median(chi2_fit[failing])) if failing.any() else None,
-           "failing_median_chi2_truth": float(np.median(chi2_truth[failing])) if failing.any() else None,
+           "failing_truth_clearly_lower": share(at_truth.rss < fitted.rss * (1 - 2 * spread), failing),
+           "failing_fit_at_or_below_truth_within_noise": share(fitted.rss <= at_truth.rss * (1 + 2 * spread), failing),
+           "failing_median_truth_over_fit_rss": median(at_truth.rss / np.maximum(fitted.rss, 1e-30)),
+           "failing_median_true_colours_over_fit_rss": median(true_rss / fitted.rss),
+           "failing_median_chi2_fit": median(chi2_fit), "failing_median_chi2_truth": median(chi2_truth),
            "chi2_samples": 3 * n,
-           "from_truth_anyview_under_5pct": share(from_truth_any < 0.05, fiber),
-           "from_truth_anyview_under_15pct": share(from_truth_any < 0.15, fiber),
-           "from_truth_pooled_anyview_under_5pct": share(pooled_any < 0.05, fiber),
-           "from_truth_pooled_anyview_under_15pct": share(pooled_any < 0.15, fiber),
-           "from_truth_fit_rss_over_fit_rss_median_failing": float(np.median((from_truth.rss / fitted.rss)[failing]))
-           if failing.any() else None,
-           "failing_fit_angle_median_deg": float(np.median(evaluate.fiber_angle_deg(
-               maps.fiber_direction, truth.fiber_direction).reshape(-1)[failing])) if failing.any() else None,
-           "failing_true_elevation_median_deg": float(np.median(np.degrees(true_params[failing, 1])))
-           if failing.any() else None}
+           "failing_median_from_truth_over_fit_rss": median(from_truth.rss / fitted.rss),
+           "failing_fit_angle_median_deg": median(evaluate.fiber_angle_deg(
+               maps.fiber_direction, truth.fiber_direction).reshape(-1)),
+           "failing_true_elevation_median_deg": median(np.degrees(np.abs(true_params[:, 1])))}
+    for name, fit in (("from_truth", from_truth), ("from_truth_weighted", from_truth_w),
+                      ("from_truth_pooled", pooled)):
+        error = any_of(fit)
+        out[f"{name}_anyview_under_5pct"] = share(error < 0.05, fiber)
+        out[f"{name}_anyview_under_15pct"] = share(error < 0.15, fiber)
+    return out
+
+
+def run(size, seed, second_ring, work, noise=NOISE):
+    truth = synth.synthesize(STEEP, seed, size, size, 1e-5)
+    rigs = {"100:60": [rig.Ring(count=100, incidence_deg=60)]}
     if second_ring:
         count, inc = second_ring.split(":")
-        rings = [rig.Ring(count=100, incidence_deg=60), rig.Ring(count=int(count), incidence_deg=float(inc))]
-        folder2 = Path(work) / "two"
+        rigs[f"100:60 + {second_ring}"] = rigs["100:60"] + [rig.Ring(count=int(count), incidence_deg=float(inc))]
+    out = {"size": size, "seed": seed, "noise": noise}
+    for i, (name, rings) in enumerate(rigs.items()):
+        folder = Path(work) / f"rig{i}"
         simulate.simulate(truth, rig.Rig(rings=rings, width=size, height=size, seed=seed),
-                          simulate.Noise(relative=NOISE, seed=seed), folder2, dtype="float")
-        maps2, _ = pipeline.fit_capture(folder2, None, options)
-        s = evaluate.score(maps2, truth, anyview=True)
-        out["second_ring"] = {"rings": f"100:60 + {second_ring}", **{k: s[k] for k in (
-            "fiber_deg_median", "fiber_deg_p95", "anyview_under_5pct", "anyview_under_15pct")}}
+                          simulate.Noise(relative=noise, seed=seed), folder, dtype="float")
+        out[name] = diagnose(folder, truth, noise)
     return out
 
 
@@ -146,9 +151,10 @@ def main():
     parser.add_argument("--size", type=int, default=96)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--second-ring", default="50:75", help="COUNT:INCIDENCE of a second ring ('' for none)")
+    parser.add_argument("--noise", type=float, default=NOISE)
     args = parser.parse_args()
     with tempfile.TemporaryDirectory(prefix="woodscan-steep-") as work:
-        print(json.dumps(run(args.size, args.seed, args.second_ring, work)))
+        print(json.dumps(run(args.size, args.seed, args.second_ring, work, args.noise)))
 
 
 if __name__ == "__main__":

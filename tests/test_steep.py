@@ -95,3 +95,22 @@ def test_steep_fit_reaches_the_residual_of_the_truth(tmp_path):
     assert np.mean(ratio < 1 - 2 * spread) < 0.003
     # ... and the fit is at the noise floor: the truth's residual is not systematically lower.
     assert np.median(ratio) > 0.99
+
+
+def test_one_ring_capture_of_steep_fibers_warns(tmp_path):
+    """report.json warns when a one-ring capture has many fibers it cannot pin down (docs/capture.md),
+    and not with a second, grazing ring or on planar oak."""
+    from fitter.sim import rig
+
+    simulate_capture(tmp_path / "one", STEEP, size=24, noise=0.02)
+    _, report = pipeline.fit_capture(tmp_path / "one", None, fitting.FitOptions())
+    assert report["steep_fibers"] > 0.9
+    assert len(report["warnings"]) == 1 and "out of the plane" in report["warnings"][0]
+    assert str(tmp_path / "one" / "capture.json") in report["warnings"][0]
+    rings = [rig.Ring(count=100, incidence_deg=60), rig.Ring(count=50, incidence_deg=80)]
+    simulate_capture(tmp_path / "two", STEEP, size=24, noise=0.02, rings=rings)
+    _, report = pipeline.fit_capture(tmp_path / "two", None, fitting.FitOptions())
+    assert report["rings"] == 2 and report["steep_fibers"] > 0.9 and report["warnings"] == []
+    simulate_capture(tmp_path / "oak", "oak", size=24, noise=0.02)
+    _, report = pipeline.fit_capture(tmp_path / "oak", None, fitting.FitOptions())
+    assert report["steep_fibers"] < 0.01 and report["warnings"] == []

@@ -47,10 +47,13 @@ class ReportStats:
     def __init__(self, height, width):
         self.step = max(1, math.ceil(math.sqrt(height * width / SAMPLE_PIXELS)))
         self.counts = np.zeros(len(CASE_NAMES), np.int64)
+        self.steep = 0               # fibrous pixels fitted STEEP_WARN_DEG or more out of the plane
         self.samples = {}            # row -> (fit_error (w,), fiber_color (w, 3))
 
     def add(self, row_begin, maps):
         self.counts += np.bincount(maps["fit_case"].astype(np.int64).reshape(-1), minlength=len(CASE_NAMES))[:len(CASE_NAMES)]
+        steep = np.abs(maps["fiber_direction"][..., 2]) >= math.sin(math.radians(STEEP_WARN_DEG))
+        self.steep += int(np.count_nonzero(steep & (maps["fit_case"] != FIT_DIFFUSE)))
         first = -row_begin % self.step                  # the band's first row on the sample grid
         for i in range(first, len(maps["fit_case"]), self.step):
             self.samples[row_begin + i] = (maps["fit_error"][i, ::self.step].copy(),
@@ -63,7 +66,9 @@ class ReportStats:
     def report(self):
         total = max(int(self.counts.sum()), 1)
         fit_error = self.sample(0)
+        fibrous = max(int(self.counts.sum() - self.counts[FIT_DIFFUSE]), 1)
         return {"fit_cases": {name: float(self.counts[code] / total) for code, name in CASE_NAMES.items()},
+                "steep_fibers": self.steep / fibrous,
                 "fit_error_percentiles": {f"p{p}": float(np.percentile(fit_error, p)) for p in (50, 90, 95, 99)}}
 
     def fiber_peak(self):
@@ -80,6 +85,22 @@ def signal_warnings(capture, stats):
         return [f"{capture.json_path}: {100.0 * dark / fitted:.1f}% of the fitted pixels carry no signal "
                 f"(zero or negative in every photograph: all-zero colours); more than "
                 f"{100 * NO_SIGNAL_WARN_SHARE:.0f}% usually means black, negative or wrongly exposed images"]
+    return []
+
+
+# Fibers this far out of the plane show one ring at 60 degrees only their lobe's tail: on simulated
+# samples half of them re-render more than 5% off from other views (docs/capture.md, issue 14).
+STEEP_WARN_DEG, STEEP_WARN_SHARE = 22.0, 0.05
+
+
+def steep_warnings(capture, report):
+    """report.json's warning when a one-ring capture has many fibers it cannot pin down."""
+    share = report.get("steep_fibers", 0.0)
+    if report["rings"] == 1 and share > STEEP_WARN_SHARE:
+        return [f"{capture.json_path}: {100.0 * share:.1f}% of the fibrous pixels are fitted "
+                f"{STEEP_WARN_DEG:.0f} degrees or more out of the plane, where one ring sees only the tail of the "
+                f"highlight: their fiber axes are uncertain to about a degree, which shows from other views; a "
+                f"second ring at 75-85 degrees pins them down (docs/capture.md)"]
     return []
 
 
@@ -103,7 +124,7 @@ def build_report(capture, stats, options, ring_count, report_stats):
     }
     report.update(report_stats.report())
     report.update(stats.get("report_extra", {}))
-    report["warnings"] = report.get("warnings", []) + signal_warnings(capture, stats)
+    report["warnings"] = report.get("warnings", []) + signal_warnings(capture, stats) + steep_warnings(capture, report)
     return report
 
 

@@ -1,6 +1,7 @@
 """Steep fibers (issue 14, section 1): is a failing pixel a search failure or an identifiability limit?
 
     .venv/bin/python tests/bench/steep_diagnosis.py [--size 96] [--seed 0] [--second-ring 50:75] [--noise 0.02]
+    .venv/bin/python tests/bench/steep_diagnosis.py --shares [--size 64]
 
 Simulates the accuracy bench's "steep 22-28" sample (the `steep` preset with slopes 20-30 degrees,
 2% noise, 100 LEDs on one ring at 60 degrees), fits it (FitOptions()), and for the pixels that
@@ -12,7 +13,9 @@ with and without the fitter's pooling of steep axes, and refined under weights o
 truth is lower by more than twice the noise spread of a residual (sqrt(2 / (3 n)) of it) is a
 search failure; one whose fit is at or below truth is not decided by the data. The same under the
 simulator's own noise model (chi^2 with sigma the noise times the clean value). Then the same
-sample under the same ring plus a second one (COUNT:INC) is diagnosed the same way. Prints one JSON line.
+sample under the same ring plus a second one (COUNT:INC) is diagnosed the same way.
+With --shares: report.json's steep_fibers on three one-ring samples, and how often the pixels it
+counts, and the others, re-render more than 5% off from some view. Prints one JSON line.
 """
 import argparse
 import dataclasses
@@ -146,14 +149,37 @@ def run(size, seed, second_ring, work, noise=NOISE):
     return out
 
 
+def warning_shares(size, seed, work, noise=NOISE, degrees=22.0):
+    """Per sample, one ring: the share of fibrous pixels fitted ``degrees`` or more out of the plane
+    (report.json's steep_fibers) and how many of them, and of the others, re-render more than 5% off
+    from some view (the warning's threshold, fitter.pipeline.sinks.STEEP_WARN_DEG)."""
+    out = {}
+    for name, preset in (("tilted", synth.NOISE_PRESETS["tilted"]), ("steep 10-30", synth.NOISE_PRESETS["steep"]),
+                         ("steep 22-28", STEEP)):
+        truth = synth.synthesize(preset, seed, size, size, 1e-5)
+        folder = Path(work) / name.replace(" ", "_")
+        simulate.simulate(truth, rig.Rig(width=size, height=size, seed=seed), simulate.Noise(relative=noise, seed=seed),
+                          folder, dtype="float")
+        maps, report = pipeline.fit_capture(folder, None, fitting.FitOptions())
+        fibrous = maps.extra["fit_case"] != fitting.FIT_DIFFUSE
+        steep = fibrous & (np.abs(maps.fiber_direction[..., 2]) >= math.sin(math.radians(degrees)))
+        off = evaluate.anyview_rerender_error(maps, truth) >= 0.05
+        out[name] = {"steep_fibers": report["steep_fibers"], "warned": bool(report["warnings"]),
+                     "steep_off_5pct": share(off, steep), "others_off_5pct": share(off, fibrous & ~steep)}
+    return out
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--size", type=int, default=96)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--second-ring", default="50:75", help="COUNT:INCIDENCE of a second ring ('' for none)")
     parser.add_argument("--noise", type=float, default=NOISE)
+    parser.add_argument("--shares", action="store_true", help="the steep-fiber warning's shares on three samples instead")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory(prefix="woodscan-steep-") as work:
+        if args.shares:
+            return print(json.dumps(warning_shares(args.size, args.seed, work, args.noise)))
         print(json.dumps(run(args.size, args.seed, args.second_ring, work, args.noise)))
 
 

@@ -109,7 +109,8 @@ def diagnose(folder, truth, noise):
                                 data.t_io * w, data.diffuse_basis * w)
     weighted.energy = fitting.signal_energy(weighted.signal)
     from_truth_w = fitting.refine(weighted, fit_at(weighted, true_params), 8)
-    # A perfect search, then the fitter's own pooling of steep axes (fitting.pool_axes).
+    # A perfect search, then the fitter's own pooling of steep axes (fitting.pool_axes), here over the
+    # whole image (the fitter pools within its row bands of 8192 pixels).
     pooled, _ = fitting.pool_axes(data, from_truth, truth.width, options)
     out = {"lights": n, "fiber_pixels": int(fiber.sum()), "failing_pixels": int(failing.sum()),
            "anyview_under_5pct": share(anyview < 0.05, fiber), "anyview_under_15pct": share(anyview < 0.15, fiber),

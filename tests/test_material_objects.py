@@ -36,6 +36,7 @@ LIGHTS = ("point az135 el50", "point az225 el50")
 @pytest.fixture(scope="module")
 def steep_maps(tmp_path_factory):
     folder = tmp_path_factory.mktemp("maps") / "tilted"
+    # The noise generator's tilted preset on purpose: steep fibers everywhere (10-28 degrees), no pores or rays.
     formats.write_maps(synth.synthesize(synth.NOISE_PRESETS["tilted"], seed=1, width=32, height=32,
                                         pixel_pitch_m=1e-3), folder)
     return folder

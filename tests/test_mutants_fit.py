@@ -185,6 +185,7 @@ def test_colour_solve_is_non_negative_least_squares():
 def test_fast_fit_accuracy(tmp_path, preset, limits):
     """``fit --fast`` (the thesis method alone) to absolute limits: a 6th-percentile baseline
     (a 30th one triples the oak width and colour errors: 1.39%, 1.33%, 1.18%)."""
+    # The noise presets on purpose: the limits were set on their smooth maps (as tests/test_fit.py).
     truth = simulate_capture(tmp_path / "cap", synth.NOISE_PRESETS[preset], size=32, noise=0.02)
     assert main(["fit", str(tmp_path / "cap"), "-o", str(tmp_path / "maps"), "--fast", "-q"]) == 0
     report = json.loads((tmp_path / "maps" / "report.json").read_text())

@@ -23,7 +23,7 @@ def run(*args):
 
 
 def _capture(folder, photography=None, white=None):
-    maps = synth.synthesize(synth.NOISE_PRESETS["oak"], 0, SIZE, SIZE, 1e-5)
+    maps = synth.synthesize(synth.NOISE_PRESETS["oak"], 0, SIZE, SIZE, 1e-5)   # any valid sample: the checks are on the files
     the_rig = rig.Rig(width=SIZE, height=SIZE, pixel_pitch_m=1e-5, seed=0, rings=[rig.Ring(count=12)])
     simulate.simulate(maps, the_rig, simulate.Noise(relative=0.0), folder, dtype="float", photography=photography)
     return folder

@@ -17,6 +17,7 @@ def _leftovers(parent):
 @pytest.mark.parametrize("name", ["diffuse", "fiber_direction", "highlight_width"])
 @pytest.mark.parametrize("bad", [np.nan, np.inf])
 def test_write_maps_refuses_nan_and_inf(tmp_path, name, bad):
+    # Any valid maps do (these tests poison one value): the noise generator is the cheapest at 8 x 6.
     maps = synth.synthesize(synth.NOISE_PRESETS["oak"], 0, 8, 6)
     getattr(maps, name)[2, 3] = bad
     target = tmp_path / "maps"

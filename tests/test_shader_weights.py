@@ -41,6 +41,7 @@ INTENSITY = np.array([1.0, 0.9, 0.8])
 @pytest.fixture(scope="module")
 def oak(tmp_path_factory):
     folder = tmp_path_factory.mktemp("maps") / "oak"
+    # The noise generator on purpose: smooth maps at 2 mm, so a 16 px swatch has no sub-pixel pores or rays.
     maps = synth.synthesize(synth.NOISE_PRESETS["oak"], seed=3, width=SIZE, height=SIZE, pixel_pitch_m=PITCH)
     formats.write_maps(maps, folder)
     return folder, formats.load_maps(folder)

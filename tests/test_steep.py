@@ -9,6 +9,7 @@ from fitter import fitting, pipeline
 from fitter.sim import synth
 from helpers import simulate_capture
 
+# The noise generator on purpose: its slope of grain is a range one sets (the wood presets' comes from the cut).
 STEEP = dataclasses.replace(synth.NOISE_PRESETS["steep"], slope_deg=(20.0, 28.0))
 
 

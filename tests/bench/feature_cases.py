@@ -93,6 +93,7 @@ def main():
                 print(f"| {label} | {name} | {stats(angle)} |", flush=True)
     with tempfile.TemporaryDirectory() as tmp:
         for preset in ("oak", "tilted"):
+            # The noise presets on purpose: those of the accuracy tests (tests/test_fit.py), smooth maps.
             truth = simulate_capture(Path(tmp) / preset, synth.NOISE_PRESETS[preset], size=32, noise=0.02)
             fibrous = truth.fiber_color.mean(-1) > 0
             for thesis, variants in ((False, REFINED), (True, THESIS)):

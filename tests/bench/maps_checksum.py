@@ -28,6 +28,7 @@ def checksums(size, seed=0):
     out = {}
     with tempfile.TemporaryDirectory() as work:
         for name, (preset, rig_options, pitch, _) in CASES.items():
+            # The noise presets on purpose: the checksums pin the fitter's output on fit_accuracy's regression rows.
             truth = synth.synthesize(synth.NOISE_PRESETS[preset] if isinstance(preset, str) else preset, seed, size, size, pitch)
             capture = Path(work) / f"case_{len(out)}"
             simulate.simulate(truth, rig.Rig(width=size, height=size, pixel_pitch_m=pitch, seed=seed, **rig_options),

@@ -35,6 +35,7 @@ from fitter.pipeline.rows import read_orbit
 from fitter.sim import rig, simulate, synth
 
 NOISE = 0.02
+# The noise generator on purpose: a slope of grain range one sets (the wood presets' comes from the cut).
 STEEP = dataclasses.replace(synth.NOISE_PRESETS["steep"], slope_deg=(20.0, 30.0))
 
 

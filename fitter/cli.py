@@ -294,9 +294,8 @@ def cmd_demo(args):
     formats.check_memory(simulate.planned_memory(width, height), f"demo --size {width}x{height}")
     maps = synth.synthesize("oak", args.seed, width, height)
     the_rig = rig.Rig(width=width, height=height, seed=args.seed)
-    _say(args, f"demo: simulating flat-sawn oak (docs/wood.md), {width} x {height} at {maps.pixel_pitch_m * 1e6:.0f} um "
-               f"({width * maps.pixel_pitch_m * 100:.2f} x {height * maps.pixel_pitch_m * 100:.2f} cm), 100 LEDs at 60 degrees, "
-               f"2% noise -> {capture_dir}")
+    _say(args, f"demo: simulating flat-sawn oak (docs/wood.md), {width} x {height} at {maps.pixel_pitch_m * 1e6:.0f} um, "
+               f"100 LEDs at 60 degrees, 2% noise -> {capture_dir}")
     simulate.simulate(maps, the_rig, simulate.Noise(relative=0.02, seed=args.seed), capture_dir,
                       progress=Bar("simulate", args.quiet), force=args.force)
     _say(args, f"demo: fitting -> {maps_dir}")

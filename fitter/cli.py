@@ -1,5 +1,5 @@
 """``python -m fitter``: every command (docs/spec.md section 5): simulate, fit, from-lp, render, info,
-demo, report, view, mitsuba."""
+demo, report, view, mitsuba, tile."""
 from __future__ import annotations
 
 import argparse
@@ -15,9 +15,10 @@ import numpy as np
 from . import fitting, formats, model, pipeline
 from .sim import rig, simulate, synth
 from .progress import Bar, Cancelled
+from .tile import add_command as add_tile_command
 
 PROG = "python -m fitter"
-WRITES_FOLDERS = ("simulate", "fit", "from-lp", "demo", "report", "mitsuba", "view")   # these take --force
+WRITES_FOLDERS = ("simulate", "fit", "from-lp", "demo", "report", "mitsuba", "view", "tile")   # these take --force
 
 
 class CliError(formats.InputError):
@@ -463,6 +464,8 @@ def build_parser():
     p.add_argument("--environment", type=float, default=0.02, help="constant environment radiance (0: none)")
     p.add_argument("--variant", default=None, help="Mitsuba variant (default llvm_ad_rgb, else scalar_rgb)")
     p.set_defaults(func=cmd_mitsuba)
+
+    add_tile_command(sub, _say)     # fitter/tile.py
 
     for name, action in sub.choices.items():
         action.add_argument("-q", "--quiet", action="store_true", help="no progress or messages on stderr (errors and warnings still)")

@@ -10,13 +10,14 @@ from __future__ import annotations
 # Blender reloads the package on "Reload Scripts"; re-import the sub-modules then.
 if "operators" in locals():
     import importlib
-    for _name in ("core", "properties", "scene_data", "jobs", "capture", "operators", "gui", "preferences"):
+    for _name in ("core", "properties", "scene_data", "jobs", "capture", "operators", "scan",
+                  "scan_ops", "gui", "preferences"):
         if _name in locals():
             importlib.reload(locals()[_name])
 
-from . import capture, core, gui, jobs, operators, preferences, properties, scene_data  # noqa: E402,F401
+from . import capture, core, gui, jobs, operators, preferences, properties, scan, scan_ops, scene_data  # noqa: E402,F401
 
-_modules = (preferences, properties, operators, gui)
+_modules = (preferences, properties, operators, scan_ops, gui)
 
 
 def register():

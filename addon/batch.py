@@ -11,7 +11,8 @@ Commands (``--help`` on each for every option and its default: the panel's,
              --leds --incidence | --ring-height M, --radius --camera orthographic|pinhole
              --camera-height --noise --bits --samples --save FILE.blend]
     fit      CAPTURE_DIR -o MAPS_DIR [--fast | --refine N]
-    apply    MAPS_DIR -o OUT.blend [--blend IN.blend --objects A,B --variant osl|node_group --pack ...]
+    apply    MAPS_DIR -o OUT.blend [--blend IN.blend --objects A,B --variant osl|node_group --pack
+             --setup-render --slot N --asset ...]
     export   MAPS_DIR -o SCENE_DIR [--preview | --blend IN.blend --objects A,B] [--spp N]
 
 Exit status 0 on success, 1 when an operator fails (its one-line error on
@@ -116,6 +117,12 @@ def build_parser():
     p.add_argument("--diffuse-gain", type=float, default=default("diffuse_gain"), help="diffuse gain")
     p.add_argument("--absolute-paths", action="store_true", help="image paths absolute, not relative")
     p.add_argument("--pack", action="store_true", help="pack the map images into the .blend")
+    p.add_argument("--setup-render", action="store_true",
+                   help="switch the scene to Cycles, CPU, OSL, which the osl variant needs (without it the render "
+                        "settings stay as they are, and a warning says so)")
+    p.add_argument("--slot", type=int, default=default("material_slot"),
+                   help="material slot to fill, 1 = the first (0: each object's active slot)")
+    p.add_argument("--asset", action="store_true", help="mark the material as an asset, with a rendered preview")
 
     p = sub.add_parser("export", help="write a Mitsuba 3 scene", formatter_class=formatter)
     p.add_argument("maps", help="maps folder")
@@ -310,11 +317,13 @@ def run(args):
         # to the .blend's folder; OUT itself is only replaced, in one rename, once all went well.
         blend = _AtomicBlend(out)
         try:
-            if not (blend.save() and _call(ops.apply_material, maps_dir=str(Path(args.maps).resolve()),
+            if not (blend.save() and _call(ops.apply_material, scan_dir=str(Path(args.maps).resolve()),
                                            variant=args.variant, ior=args.ior,
                                            coat_roughness=args.coat_roughness, coat_weight=args.coat_weight,
                                            fiber_gain=args.fiber_gain, diffuse_gain=args.diffuse_gain,
                                            relative_paths=not args.absolute_paths, pack=args.pack,
+                                           setup_render=args.setup_render, material_slot=args.slot,
+                                           mark_asset=args.asset,
                                            object_names=args.objects or _all_meshes())
                     and blend.save() and blend.commit()):
                 return False

@@ -15,6 +15,7 @@ import time
 import bpy
 
 from .core import progress as core_progress
+from .properties import run_state
 
 
 class Worker:
@@ -173,7 +174,7 @@ class LongOperator:
         return {"FINISHED"}
 
     def invoke(self, context, event):
-        settings = context.scene.woodscan
+        settings = run_state(context)
         try:
             self._params = self.prepare(context)
             self._job = self.start(context, self._params)
@@ -196,7 +197,7 @@ class LongOperator:
         if not self._job.finished:
             self._job.step()
         done, total, label = self._job.state
-        settings = context.scene.woodscan
+        settings = run_state(context)
         settings.progress = 100.0 * done / total if total else 0.0
         settings.progress_label = f"{label} {done}/{total}"
         context.window_manager.progress_update(int(settings.progress))
@@ -214,7 +215,7 @@ class LongOperator:
         wm.progress_end()
         if context.workspace is not None:
             context.workspace.status_text_set(None)
-        settings = context.scene.woodscan
+        settings = run_state(context)
         settings.running = ""
         settings.progress_label = ""
         redraw(context)

@@ -1,5 +1,5 @@
-"""Operators under ``woodscan.``: create_sample, build_rig, simulate_capture, fit,
-apply_material, export_mitsuba.
+"""Operators under ``woodscan.``: create_sample, build_rig, simulate_capture, fit, export_mitsuba
+(the Material panel's are ``scan_ops.py``).
 
 Every operator takes its paths and settings as operator properties so scripts
 can call it: the settings of ``properties.SETTINGS`` it uses, declared there
@@ -21,7 +21,7 @@ from pathlib import Path
 import bpy
 from bpy.props import IntProperty, StringProperty
 
-from . import jobs, scene_data
+from . import jobs, scan, scene_data
 from .capture import cycles_capture
 from .core import fitting, formats, pipeline, preview, rig, simulate, synth
 from .core import materials as shader_materials, mitsuba as core_mitsuba
@@ -75,7 +75,7 @@ class _Settings:
     def fail(self, context, exc):
         message = _error_text(exc)
         self.report({"ERROR"}, message)
-        context.scene.woodscan.running = ""
+        context.window_manager.woodscan_run.running = ""
         return {"CANCELLED"}
 
 
@@ -240,30 +240,8 @@ class WOODSCAN_OT_simulate_capture(bpy.types.Operator, _Settings, jobs.LongOpera
 # --------------------------------------------------------------------------- fit
 
 def load_previews(maps_dir):
-    """The maps folder's preview PNGs as images "Woodscan <map>" (reloaded when present)."""
-    images = []
-    for name in PREVIEW_NAMES:
-        path = Path(maps_dir) / "preview" / f"{name}.png"
-        if not path.is_file():
-            continue
-        image_name = f"Woodscan {name}"
-        image = bpy.data.images.get(image_name)
-        if image is not None and Path(bpy.path.abspath(image.filepath)) == path:
-            image.reload()
-        else:
-            if image is not None:
-                bpy.data.images.remove(image)
-            image = bpy.data.images.load(str(path))
-            image.name = image_name
-            if bpy.data.filepath:
-                try:
-                    image.filepath = bpy.path.relpath(str(path))
-                except ValueError:  # another drive (Windows): keep it absolute
-                    pass
-        if not bpy.app.background:
-            image.preview_ensure()
-        images.append(image)
-    return images
+    """The fit's preview PNGs as images "Woodscan <map>" (reloaded when present)."""
+    return scan.load_previews(maps_dir, "Woodscan")
 
 
 @with_settings("capture_dir", "maps_dir", "fast", "refine_iterations")
@@ -304,43 +282,6 @@ class WOODSCAN_OT_fit(bpy.types.Operator, _Settings, jobs.LongOperator):
         seconds = report.get("timings", {}).get("total_s", 0.0)
         return (f"fitted {report['width']}x{report['height']} from {report['lights']} lights in "
                 f"{seconds:.1f}s -> {params['maps_dir']}")
-
-
-# --------------------------------------------------------------------------- material
-
-@with_settings("maps_dir", "variant", "ior", "coat_roughness", "coat_weight", "fiber_gain", "diffuse_gain",
-               "relative_paths", "pack")
-class WOODSCAN_OT_apply_material(bpy.types.Operator, _Settings):
-    """Give the selected objects the wood material of a maps folder"""
-    bl_idname = "woodscan.apply_material"
-    bl_label = "Apply Material"
-    bl_options = {"REGISTER", "UNDO"}
-
-    object_names: _OBJECT_NAMES
-
-    def execute(self, context):
-        try:
-            objects = _target_objects(context, self.object_names)
-            maps_dir = self.folder(context, "maps_dir", "maps")
-            ior = self.setting(context, "ior")
-            material = shader_materials().make_material(
-                maps_dir, variant=self.setting(context, "variant"), name=f"Woodscan {maps_dir.name}",
-                ior=ior if ior > 0 else None, coat_roughness=self.setting(context, "coat_roughness"),
-                coat_weight=self.setting(context, "coat_weight"), fiber_gain=self.setting(context, "fiber_gain"),
-                diffuse_gain=self.setting(context, "diffuse_gain"),
-                relative_paths=self.setting(context, "relative_paths"), pack=self.setting(context, "pack"))
-        except Exception as exc:
-            return self.fail(context, exc)
-        for obj in objects:
-            if obj.data.materials:
-                obj.data.materials[0] = material
-            else:
-                obj.data.materials.append(material)
-        missing_uv = [obj.name for obj in objects if not obj.data.uv_layers]
-        if missing_uv:
-            self.report({"WARNING"}, f"no UV map on {', '.join(missing_uv)}: the maps need one")
-        self.report({"INFO"}, f"{material.name} ({material['woodscan_variant']}) on {len(objects)} object(s)")
-        return {"FINISHED"}
 
 
 # --------------------------------------------------------------------------- export
@@ -390,7 +331,6 @@ classes = (
     WOODSCAN_OT_build_rig,
     WOODSCAN_OT_simulate_capture,
     WOODSCAN_OT_fit,
-    WOODSCAN_OT_apply_material,
     WOODSCAN_OT_export_mitsuba,
 )
 register, unregister = bpy.utils.register_classes_factory(classes)

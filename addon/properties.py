@@ -86,31 +86,46 @@ SETTINGS = {
 
     # Simulate
     "simulation": EnumProperty(name="Renderer", items=SIMULATION_ITEMS, default="cycles"),
-    "samples": IntProperty(name="Samples", description="Cycles samples per pixel", default=1, min=1,
-                           soft_max=64),
+    "samples": IntProperty(name="Render samples", description="Cycles samples per pixel of each simulated frame",
+                           default=1, min=1, soft_max=64),
     "capture_dir": _folder("Capture", "Capture folder: Simulate capture writes it, Fit reads it"),
 
     # Fit
-    "maps_dir": _folder("Maps", "Maps folder: Fit writes it, Apply material and Export read it"),
-    "fast": BoolProperty(name="Fast", description="The thesis method alone, no refinement", default=False),
-    "refine_iterations": IntProperty(name="Refinement", description="Levenberg-Marquardt iterations",
-                                     default=8, min=0, max=100),
+    "maps_dir": _folder("Fit output", "Maps folder the fit writes. Never the scan you apply, unless you "
+                                      "load it as the scan (Load Fitted Scan)"),
+    "fast": BoolProperty(name="Quick fit", description="The thesis method alone, without the model refinement "
+                         "(faster, a little less accurate)", default=False),
+    "refine_iterations": IntProperty(name="Refinement steps", description="Levenberg-Marquardt iterations of the "
+                                     "model refinement", default=8, min=0, max=100),
 
     # Material
+    "scan_dir": _folder("Scan", "Maps folder of the scan that Apply Material puts on the objects "
+                                "(Load Scan sets it; empty: the fit's output)"),
     "variant": EnumProperty(name="Shader", items=VARIANT_ITEMS, default="node_group"),
-    "ior": FloatProperty(name="Index", description="Finish index of refraction (0: the maps' own)",
-                         default=0.0, min=0.0, soft_max=2.0),
+    "ior": FloatProperty(name="IOR (0 = from the scan)", description="Index of refraction of the finish; "
+                         "0 takes the scan's own (maps.json 'ior')", default=0.0, min=0.0, soft_max=2.0),
     "coat_roughness": FloatProperty(name="Coat roughness", default=0.05, min=0.0, max=1.0),
     "coat_weight": FloatProperty(name="Coat weight", default=1.0, min=0.0, soft_max=2.0),
-    "fiber_gain": FloatProperty(name="Fiber gain", default=1.0, min=0.0, soft_max=4.0),
-    "diffuse_gain": FloatProperty(name="Diffuse gain", default=1.0, min=0.0, soft_max=4.0),
-    "relative_paths": BoolProperty(name="Relative paths", default=True),
-    "pack": BoolProperty(name="Pack images", default=False),
+    "fiber_gain": FloatProperty(name="Fiber highlight", description="Strength of the fiber highlight "
+                                "(the sheen that moves with the grain); 1 = as scanned", default=1.0, min=0.0,
+                                soft_max=4.0),
+    "diffuse_gain": FloatProperty(name="Base colour", description="Strength of the diffuse colour; 1 = as scanned",
+                                  default=1.0, min=0.0, soft_max=4.0),
+    "relative_paths": BoolProperty(name="Relative paths", description="Store the map images relative to the "
+                                   ".blend, so the project folder can move", default=True),
+    "pack": BoolProperty(name="Pack images", description="Pack the map images into the .blend", default=False),
+    "material_slot": IntProperty(name="Slot", description="Material slot to fill, 1 = the first; 0 = each "
+                                 "object's active slot (a new one if it has none)", default=0, min=0),
+    "setup_render": BoolProperty(name="Set up Cycles for OSL", description="The OSL shader renders only in "
+                                 "Cycles on the CPU with Open Shading Language: switch the scene to that. Off: the "
+                                 "scene's render settings stay as they are, and the panel warns", default=False),
+    "mark_asset": BoolProperty(name="Add to Asset Browser", description="Mark the material as an asset, with a "
+                               "rendered preview", default=False),
 
     # Export
     "export_what": EnumProperty(name="Export", items=EXPORT_ITEMS, default="selected"),
     "export_dir": _folder("Scene", "Mitsuba scene folder to write"),
-    "export_spp": IntProperty(name="Samples", default=64, min=1),
+    "export_spp": IntProperty(name="Mitsuba samples", description="Mitsuba samples per pixel", default=64, min=1),
 }
 
 
@@ -139,22 +154,34 @@ def with_settings(*names):
 
 @with_settings(*SETTINGS)
 class WoodscanSettings(bpy.types.PropertyGroup):
-    # The state of a running or finished job, not settings: the panel shows them.
+    report: StringProperty(default="", description="The last fit report, JSON")
+    scan_report: StringProperty(default="", description="The loaded scan's fit report, JSON")
+
+
+class WoodscanRunState(bpy.types.PropertyGroup):
+    """The state of a running job, on the window manager (``context.window_manager.woodscan_run``):
+    Blender does not save the window manager's Python properties, so a file saved mid-run, or a
+    run that died, never reopens as "Running"."""
     progress: FloatProperty(name="Progress", subtype="PERCENTAGE", min=0.0, max=100.0, default=0.0)
     progress_label: StringProperty(default="")
     running: StringProperty(default="", description="Operator running in the background, if any")
-    report: StringProperty(default="", description="The last fit report, JSON")
 
 
-classes = (WoodscanSettings,)
+def run_state(context):
+    return context.window_manager.woodscan_run
+
+
+classes = (WoodscanSettings, WoodscanRunState)
 _register, _unregister = bpy.utils.register_classes_factory(classes)
 
 
 def register():
     _register()
     bpy.types.Scene.woodscan = bpy.props.PointerProperty(type=WoodscanSettings)
+    bpy.types.WindowManager.woodscan_run = bpy.props.PointerProperty(type=WoodscanRunState)
 
 
 def unregister():
+    del bpy.types.WindowManager.woodscan_run
     del bpy.types.Scene.woodscan
     _unregister()

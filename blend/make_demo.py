@@ -126,7 +126,7 @@ def main(argv=None):
     table = table_top()
     # The node-group variant: its images are datablocks stored by relative path (the OSL
     # variant's map paths are absolute string parameters, see shaders/materials.py).
-    step("apply_material", ops.apply_material, maps_dir=str(out / "maps"), variant="node_group",
+    step("apply_material", ops.apply_material, scan_dir=str(out / "maps"), variant="node_group",
          object_names=table.name, relative_paths=True)
     stage_showcase(table)
 

@@ -132,7 +132,9 @@ def test_register_unregister_twice(dev_addon):
         assert hasattr(bpy.types.Scene, "woodscan")
         for name in ("WOODSCAN_OT_create_sample", "WOODSCAN_OT_build_rig", "WOODSCAN_OT_simulate_capture",
                      "WOODSCAN_OT_fit", "WOODSCAN_OT_apply_material", "WOODSCAN_OT_export_mitsuba",
-                     "WOODSCAN_PT_main", "WOODSCAN_PT_fit"):
+                     "WOODSCAN_OT_load_scan", "WOODSCAN_OT_import_capture", "WOODSCAN_OT_make_seamless",
+                     "WOODSCAN_OT_mark_asset", "WOODSCAN_OT_setup_osl_render",
+                     "WOODSCAN_PT_main", "WOODSCAN_PT_material", "WOODSCAN_PT_simulation", "WOODSCAN_PT_fit"):
             assert getattr(bpy.types, name, None) is not None, name
     # Enabled from the repository, the core packages are the repository's own.
     core = sys.modules[f"{dev_addon}.core"]
@@ -267,7 +269,7 @@ def test_apply_material(fitted, work):
     bpy.ops.wm.save_as_mainfile(filepath=str(work / "scene.blend"))
     bpy.ops.mesh.primitive_cube_add(size=0.2, location=(0.0, 0.0, 0.3))
     cube = bpy.context.active_object
-    assert bpy.ops.woodscan.apply_material(maps_dir=str(maps_dir), variant="node_group", coat_roughness=0.1,
+    assert bpy.ops.woodscan.apply_material(scan_dir=str(maps_dir), variant="node_group", coat_roughness=0.1,
                                            fiber_gain=1.5, relative_paths=True) == {"FINISHED"}
     material = cube.data.materials[0]
     textures = [node for node in material.node_tree.nodes if node.bl_idname == "ShaderNodeTexImage"]
@@ -282,7 +284,7 @@ def test_apply_material(fitted, work):
     assert group.inputs["Fiber Gain"].default_value == pytest.approx(1.5)
     assert group.inputs["IOR"].default_value == pytest.approx(formats.load_maps(maps_dir).ior)
 
-    assert bpy.ops.woodscan.apply_material(maps_dir=str(maps_dir), variant="osl", ior=1.5,
+    assert bpy.ops.woodscan.apply_material(scan_dir=str(maps_dir), variant="osl", ior=1.5, setup_render=True,
                                            object_names=cube.name) == {"FINISHED"}
     material = cube.data.materials[0]
     script = next(node for node in material.node_tree.nodes if node.bl_idname == "ShaderNodeScript")
@@ -290,7 +292,7 @@ def test_apply_material(fitted, work):
     assert script.inputs["Ior"].default_value == pytest.approx(1.5)
     assert bpy.context.scene.render.engine == "CYCLES" and bpy.context.scene.cycles.shading_system
 
-    assert bpy.ops.woodscan.apply_material(maps_dir=str(maps_dir), variant="node_group", pack=True,
+    assert bpy.ops.woodscan.apply_material(scan_dir=str(maps_dir), variant="node_group", pack=True,
                                            object_names=cube.name) == {"FINISHED"}
     textures = [node for node in cube.data.materials[0].node_tree.nodes if node.bl_idname == "ShaderNodeTexImage"]
     assert all(node.image.packed_file is not None for node in textures)
@@ -357,7 +359,7 @@ def test_bad_input_is_a_clear_error(captured, work):
     assert "capture.json" in message and "version" in message
     assert not (work / "maps_bad").exists()
 
-    message = _error_of(bpy.ops.woodscan.apply_material, maps_dir=str(work / "no_maps"), object_names="Woodscan Sample")
+    message = _error_of(bpy.ops.woodscan.apply_material, scan_dir=str(work / "no_maps"), object_names="Woodscan Sample")
     assert "no_maps" in message
     message = _error_of(bpy.ops.woodscan.export_mitsuba, maps_dir=str(work / "no_maps"),
                         export_dir=str(work / "mitsuba_bad"), export_what="preview")

@@ -142,7 +142,7 @@ def test_validate_maps_rejects_a_bad_ior(good_maps, tmp_path):
 @pytest.mark.parametrize("variant", ["node_group", "osl"])
 def test_apply_material_good_maps(dev_addon, good_maps, variant):
     cube = _cube()
-    assert bpy.ops.woodscan.apply_material(maps_dir=str(good_maps), variant=variant,
+    assert bpy.ops.woodscan.apply_material(scan_dir=str(good_maps), variant=variant,
                                            object_names=cube.name) == {"FINISHED"}
     assert cube.data.materials[0]["woodscan_variant"] == variant
 
@@ -154,7 +154,7 @@ def test_apply_material_bad_map_creates_nothing(dev_addon, bad_maps, variant):
     cube = _cube()
     before = _counts()
     engine = bpy.context.scene.render.engine
-    message = _error_of(bpy.ops.woodscan.apply_material, maps_dir=str(folder), variant=variant,
+    message = _error_of(bpy.ops.woodscan.apply_material, scan_dir=str(folder), variant=variant,
                         object_names=cube.name)
     assert str(bad) in message, message
     assert _counts() == before
@@ -174,7 +174,7 @@ def test_apply_material_failure_after_creation_rolls_back(dev_addon, good_maps, 
     monkeypatch.setattr(materials, "build_node_group", broken)
     cube = _cube()
     before = _counts()
-    message = _error_of(bpy.ops.woodscan.apply_material, maps_dir=str(good_maps), variant="node_group",
+    message = _error_of(bpy.ops.woodscan.apply_material, scan_dir=str(good_maps), variant="node_group",
                         object_names=cube.name)
     assert "simulated failure" in message
     assert _counts() == before

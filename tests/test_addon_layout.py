@@ -77,7 +77,8 @@ def _definition(prop):
     return definition
 
 
-OPERATORS = ("create_sample", "build_rig", "simulate_capture", "fit", "apply_material", "export_mitsuba")
+OPERATORS = ("create_sample", "build_rig", "simulate_capture", "fit", "apply_material", "export_mitsuba",
+             "load_scan", "import_capture", "make_seamless")
 
 
 def test_operator_properties_are_the_scene_settings(dev_addon):

@@ -14,6 +14,7 @@ from pathlib import Path
 import bpy
 
 from .core import formats, materials as shader_materials, rig_scene, simulate
+from .jobs import quiet_stdout
 
 
 def cycles_capture(context, params):
@@ -53,7 +54,8 @@ def cycles_capture(context, params):
             materials.set_probe_light(probe, tuple(position_world), light.intensity)
             capture_scene.frame_current = index + 1
             capture_scene.render.filepath = str(render_dir / light.file)
-            bpy.ops.render.render(write_still=True, scene=capture_scene.name)
+            with quiet_stdout():     # not one "Saved:" line per LED
+                bpy.ops.render.render(write_still=True, scene=capture_scene.name)
             yield index + 1, total, "render"
         images = [formats.read_image(render_dir / light.file, size=(geometry["width"], geometry["height"]))
                   for light in lights]

@@ -8,6 +8,8 @@ call inside the core raises ``fitter.progress.Cancelled`` and nothing is written
 """
 from __future__ import annotations
 
+import contextlib
+import os
 import sys
 import threading
 import time
@@ -76,6 +78,27 @@ class StderrProgress:
         elapsed = time.perf_counter() - self._start
         self.stream.write(f"woodscan {self.name}: {done}/{total} {label or ''} ({elapsed:.1f}s)\n")
         self.stream.flush()
+
+@contextlib.contextmanager
+def quiet_stdout():
+    """In background runs, silence Blender's own stdout lines ("render | Saved: ...", one per frame)
+    while inside; our progress lines go to stderr. Interactive sessions: no change."""
+    if not bpy.app.background:
+        yield
+        return
+    sys.stdout.flush()
+    saved = os.dup(1)
+    try:
+        with open(os.devnull, "w") as devnull:
+            os.dup2(devnull.fileno(), 1)
+            try:
+                yield
+            finally:
+                sys.stdout.flush()
+                os.dup2(saved, 1)
+    finally:
+        os.close(saved)
+
 
 def redraw(context):
     """Redraw the 3D Views and property editors (the panel's progress bar)."""

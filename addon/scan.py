@@ -15,6 +15,7 @@ import bpy
 from . import scene_data
 from .core import formats
 from .core import materials as shader_materials
+from .jobs import quiet_stdout
 
 # The images that show a loaded scan in the panel: "Woodscan Scan <map>".
 SCAN_PREVIEW_PREFIX = "Woodscan Scan"
@@ -238,7 +239,8 @@ def render_preview(material, path, size=128, samples=16):
         scene.render.image_settings.file_format = "PNG"
         scene.render.image_settings.color_mode = "RGBA"
         scene.render.filepath = str(path)
-        bpy.ops.render.render(write_still=True, scene=scene.name)
+        with quiet_stdout():
+            bpy.ops.render.render(write_still=True, scene=scene.name)
     finally:
         for collection, block in made:
             collection.remove(block)

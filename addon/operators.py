@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 import traceback
 from pathlib import Path
 
@@ -129,6 +130,7 @@ class WOODSCAN_OT_create_sample(bpy.types.Operator, _Settings):
                 formats.write_maps(maps, folder, previews=preview.write_previews)
             material = shader_materials().make_material(folder, variant="node_group", name="Woodscan Sample",
                                                         relative_paths=True)
+            material["woodscan_role"] = "sample"     # the sample plane's own, not a scan's (scan.find_scan_material)
             sample = scene_data.make_sample(context, folder, maps.width, maps.height, maps.pixel_pitch_m, material)
         except Exception as exc:
             return self.fail(context, exc)
@@ -252,10 +254,14 @@ class WOODSCAN_OT_fit(bpy.types.Operator, _Settings, jobs.LongOperator):
     bl_options = {"REGISTER"}
 
     def prepare(self, context):
+        maps_dir = self.folder(context, "maps_dir", "maps")
+        scan_dir = scene_data.resolve_dir(context.scene.woodscan.scan_dir)
+        if scan_dir is not None and Path(os.path.realpath(scan_dir)) == Path(os.path.realpath(maps_dir)):
+            raise formats.InputError(f"{maps_dir}: is the scan the Material panel applies; give the fit another "
+                                     f"output folder (Fit output)")
         capture_dir = self.folder(context, "capture_dir", "capture")
         capture = formats.load_capture(capture_dir)  # bad input fails here, before any thread starts
         iterations = 0 if self.setting(context, "fast") else self.setting(context, "refine_iterations")
-        maps_dir = self.folder(context, "maps_dir", "maps")
         formats.check_output_folder(maps_dir, capture.input_paths())   # the -o rules, before any work
         return {"capture": capture, "maps_dir": maps_dir,
                 "options": fitting.thesis_options() if iterations == 0 else fitting.FitOptions(refine_iterations=iterations)}

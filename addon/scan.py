@@ -124,7 +124,8 @@ def find_scan_material(maps_dir):
     """The material made for the scan ``maps_dir`` by an earlier Apply, or None."""
     key = str(Path(maps_dir).resolve())
     for material in bpy.data.materials:
-        if material.get("woodscan_maps_dir") == key and material.get("woodscan_variant") in ("osl", "node_group"):
+        if material.get("woodscan_maps_dir") == key and material.get("woodscan_variant") in ("osl", "node_group") \
+                and material.get("woodscan_role") != "sample":
             return material
     return None
 

@@ -192,6 +192,15 @@ def test_load_scan_shows_previews_and_report(dev_addon, walnut):
         bpy.ops.woodscan.load_scan(directory=str(walnut.parent))
 
 
+def test_fit_never_writes_over_the_scan(dev_addon, walnut):
+    _fresh()
+    bpy.context.scene.woodscan.scan_dir = str(walnut)
+    before = sorted(p.name for p in walnut.iterdir())
+    with pytest.raises(RuntimeError, match="is the scan the Material panel applies"):
+        bpy.ops.woodscan.fit(capture_dir=str(walnut.parent / "no_capture"), maps_dir=str(walnut))
+    assert sorted(p.name for p in walnut.iterdir()) == before
+
+
 def test_import_capture_takes_an_lp_file_or_a_capture_folder(dev_addon, tmp_path):
     sys.path.insert(0, str(Path(__file__).parent))
     from test_capture_io import _write_lp

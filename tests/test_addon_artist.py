@@ -272,3 +272,69 @@ def test_labels_explain_themselves(dev_addon):
     assert "progress" not in props
     source = Path(_module(dev_addon, "gui").__file__).read_text()
     assert "slider=True" not in source and source.count(".progress(") == 1
+
+
+class _Layout:
+    """A stand-in for bpy.types.UILayout that checks what a panel draws: every property exists on
+    its data, every operator is registered, progress is drawn once as a bar."""
+
+    def __init__(self, log):
+        self.log = log
+        self.enabled = self.alert = True
+
+    def _sub(self, *args, **kwargs):
+        return _Layout(self.log)
+
+    row = column = box = grid_flow = _sub
+
+    def prop(self, data, name, **kwargs):
+        assert name in data.bl_rna.properties, name
+        self.log.append(("prop", name))
+
+    def operator(self, idname, **kwargs):
+        module, name = idname.split(".")
+        assert hasattr(getattr(bpy.ops, module), name), idname
+        self.log.append(("operator", idname))
+        return _Props()
+
+    def label(self, **kwargs):
+        self.log.append(("label", kwargs.get("text", "")))
+
+    def progress(self, factor=0.0, type="BAR", text=""):
+        assert 0.0 <= factor <= 1.0 and type == "BAR"
+        self.log.append(("progress", text))
+
+    def template_icon(self, **kwargs):
+        self.log.append(("icon", kwargs.get("icon_value")))
+
+
+class _Props:
+    """The operator properties a button sets (as UILayout.operator returns)."""
+
+
+def _draw_all(gui, context):
+    log = []
+    for cls in gui.classes:
+        cls.draw(type("Panel", (), {"layout": _Layout(log)})(), context)
+    return log
+
+
+def test_every_panel_draws_with_real_properties_and_operators(dev_addon, walnut):
+    """The panels' draw() run against a checking stand-in for the layout (background mode draws no UI):
+    idle, then mid-run (one progress bar), then with a scan loaded and the OSL warning shown."""
+    scene = _fresh()
+    gui, properties = _module(dev_addon, "gui"), _module(dev_addon, "properties")
+    log = _draw_all(gui, bpy.context)
+    assert ("operator", "woodscan.apply_material") in log and not [e for e in log if e[0] == "progress"]
+    state = properties.run_state(bpy.context)
+    state.running, state.progress, state.progress_label = "WOODSCAN_OT_fit", 40.0, "fit 4/10"
+    log = _draw_all(gui, bpy.context)
+    assert [e for e in log if e[0] == "progress"] == [("progress", "fit 4/10")]
+    state.running = ""
+    assert bpy.ops.woodscan.load_scan(directory=str(walnut)) == {"FINISHED"}
+    scene.woodscan.variant = "osl"
+    scene.render.engine = "BLENDER_EEVEE"
+    log = _draw_all(gui, bpy.context)
+    assert ("operator", "woodscan.setup_osl_render") in log
+    assert any(e[0] == "label" and "EEVEE" in e[1] for e in log)
+    assert ("label", "Scan: walnut") in log

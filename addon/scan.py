@@ -194,21 +194,45 @@ def assign(objects, material, slot):
 
 # --------------------------------------------------------------------------- asset preview
 
+def _scan_size_m(material):
+    """(width, height) in metres of the scan a Woodscan material shows (maps.json), else 10 cm."""
+    try:
+        doc = json.loads((Path(material["woodscan_maps_dir"]) / "maps.json").read_text())
+        pitch = float(doc.get("pixel_pitch_m", 1e-5))
+        return doc["width"] * pitch, doc["height"] * pitch
+    except (KeyError, OSError, ValueError, TypeError):
+        return 0.1, 0.1
+
+
 def render_preview(material, path, size=128, samples=16):
-    """A Cycles render of ``material`` on a rounded slab, lit by a sun and a grey world, into ``path``."""
+    """A Cycles render of ``material`` on a 10 cm sphere (the scan at its real size, repeated), lit by
+    a sun and a grey world, into ``path``."""
     import math
+
+    import bmesh
     scene = bpy.data.scenes.new("Woodscan Preview")
-    made = []
+    made, repeat, extensions = [], [], []
     try:
         mesh = bpy.data.meshes.new("Woodscan Preview Sphere")
-        import bmesh
         bm = bmesh.new()
+        uv_layer = bm.loops.layers.uv.new("UVMap")
         bmesh.ops.create_uvsphere(bm, u_segments=48, v_segments=24, radius=0.05, calc_uvs=True)
+        # The scan at its real size on the 10 cm sphere: UVs in scan tiles (REPEAT below).
+        tile_u, tile_v = _scan_size_m(material)
+        for face in bm.faces:
+            for loop in face.loops:
+                u, v = loop[uv_layer].uv
+                loop[uv_layer].uv = (u * 2 * math.pi * 0.05 / tile_u, v * math.pi * 0.05 / tile_v)
         bm.to_mesh(mesh)
         bm.free()
         for polygon in mesh.polygons:
             polygon.use_smooth = True
         mesh.materials.append(material)
+        repeat[:] = [node for node in material.node_tree.nodes
+                     if node.bl_idname == "ShaderNodeTexImage" and node.extension != "REPEAT"]
+        extensions[:] = [node.extension for node in repeat]
+        for node in repeat:
+            node.extension = "REPEAT"
         sphere = bpy.data.objects.new("Woodscan Preview Sphere", mesh)
         scene.collection.objects.link(sphere)
         camera_data = bpy.data.cameras.new("Woodscan Preview Camera")
@@ -234,6 +258,8 @@ def render_preview(material, path, size=128, samples=16):
         scene.cycles.shading_system = material.get("woodscan_variant") == "osl"
         scene.cycles.samples = samples
         scene.cycles.use_denoising = False
+        scene.cycles.sample_clamp_direct = 4.0      # no fireflies on the silhouette in a 128 px icon
+        scene.cycles.sample_clamp_indirect = 2.0
         scene.render.resolution_x = scene.render.resolution_y = size
         scene.render.resolution_percentage = 100
         scene.render.film_transparent = True
@@ -245,6 +271,8 @@ def render_preview(material, path, size=128, samples=16):
     finally:
         for collection, block in made:
             collection.remove(block)
+        for node, extension in zip(repeat, extensions):
+            node.extension = extension
         bpy.data.scenes.remove(scene)
     return Path(path)
 

@@ -8,6 +8,8 @@ call inside the core raises ``fitter.progress.Cancelled`` and nothing is written
 """
 from __future__ import annotations
 
+import contextlib
+import os
 import sys
 import threading
 import time
@@ -15,6 +17,7 @@ import time
 import bpy
 
 from .core import progress as core_progress
+from .properties import run_state
 
 
 class Worker:
@@ -75,6 +78,27 @@ class StderrProgress:
         elapsed = time.perf_counter() - self._start
         self.stream.write(f"woodscan {self.name}: {done}/{total} {label or ''} ({elapsed:.1f}s)\n")
         self.stream.flush()
+
+@contextlib.contextmanager
+def quiet_stdout():
+    """In background runs, silence Blender's own stdout lines ("render | Saved: ...", one per frame)
+    while inside; our progress lines go to stderr. Interactive sessions: no change."""
+    if not bpy.app.background:
+        yield
+        return
+    sys.stdout.flush()
+    saved = os.dup(1)
+    try:
+        with open(os.devnull, "w") as devnull:
+            os.dup2(devnull.fileno(), 1)
+            try:
+                yield
+            finally:
+                sys.stdout.flush()
+                os.dup2(saved, 1)
+    finally:
+        os.close(saved)
+
 
 def redraw(context):
     """Redraw the 3D Views and property editors (the panel's progress bar)."""
@@ -173,7 +197,7 @@ class LongOperator:
         return {"FINISHED"}
 
     def invoke(self, context, event):
-        settings = context.scene.woodscan
+        settings = run_state(context)
         try:
             self._params = self.prepare(context)
             self._job = self.start(context, self._params)
@@ -196,7 +220,7 @@ class LongOperator:
         if not self._job.finished:
             self._job.step()
         done, total, label = self._job.state
-        settings = context.scene.woodscan
+        settings = run_state(context)
         settings.progress = 100.0 * done / total if total else 0.0
         settings.progress_label = f"{label} {done}/{total}"
         context.window_manager.progress_update(int(settings.progress))
@@ -214,7 +238,7 @@ class LongOperator:
         wm.progress_end()
         if context.workspace is not None:
             context.workspace.status_text_set(None)
-        settings = context.scene.woodscan
+        settings = run_state(context)
         settings.running = ""
         settings.progress_label = ""
         redraw(context)

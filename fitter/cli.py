@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from . import fitting, formats, model, pipeline
-from .sim import rig, simulate, synth
+from .sim import relief, rig, simulate, synth
 from .progress import Bar, Cancelled
 
 PROG = "python -m fitter"
@@ -156,10 +156,11 @@ def cmd_simulate(args):
                                        transfer=args.transfer, image_format=args.image_format,
                                        white_albedo=tuple(args.white_reference) if args.white_reference else None,
                                        vignetting=args.vignetting)
+    surface = relief.Relief(normals=args.relief, shadows=args.shadows) if args.relief or args.shadows else None
     start = time.perf_counter()
     simulate.simulate(maps, the_rig, noise, args.output, progress=Bar("simulate", args.quiet),
                       dtype="float" if args.float else "half", photography=photography,
-                      inputs=[args.maps] if args.maps else (), force=args.force)
+                      inputs=[args.maps] if args.maps else (), force=args.force, surface=surface)
     _say(args, f"wrote {args.output}: {len(the_rig.lights())} lights, {maps.width} x {maps.height}, "
                f"{time.perf_counter() - start:.1f} s")
 
@@ -375,6 +376,8 @@ def build_parser():
     p.add_argument("--bits", type=int, default=0, help="quantise to this bit depth (0: off)")
     p.add_argument("--led-error", type=float, default=0.0, help="unknown relative error of each LED's intensity")
     p.add_argument("--float", action="store_true", help="write float EXRs (default half)")
+    p.add_argument("--relief", action="store_true", help="shade with the height map's normals (docs/wood.md)")
+    p.add_argument("--shadows", action="store_true", help="cast the height map's shadows")
     add_rig_arguments(p)
     group = p.add_argument_group("photography (docs/capture.md)")
     group.add_argument("--brackets", type=int, default=0, help="LDR exposures per light (0: one EXR per light)")

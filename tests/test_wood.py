@@ -4,7 +4,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from fitter import formats
+from fitter import formats, geometry
 from fitter.sim import synth, wood
 
 MAPS = ("diffuse", "fiber_color", "fiber_direction", "highlight_width", "height", "normal")
@@ -56,8 +56,9 @@ def test_the_normal_is_the_height_maps():
     d_row, d_col = np.gradient(h, 1e-4)
     n = np.stack([-d_col, d_row, np.ones_like(h)], -1)      # y is up: rows grow downward
     n /= np.linalg.norm(n, axis=-1, keepdims=True)
-    np.testing.assert_allclose(maps.extra["normal"], n, atol=1e-5)
-    assert maps.extra["normal"][..., 2].min() < 0.999      # there is relief
+    np.testing.assert_allclose(maps.extra["normal"], (n + 1) / 2, atol=1e-5)     # stored as (n + 1) / 2
+    np.testing.assert_allclose(geometry.decode_normal(maps.extra["normal"]), n, atol=2e-5)
+    assert n[..., 2].min() < 0.999      # there is relief
 
 
 def test_pores_are_dark_depressions():

@@ -13,6 +13,7 @@ import numpy as np
 
 from .. import formats, geometry, model
 from ..progress import null_progress
+from . import relief
 
 # Offsets of the noise generators' seeds from Noise.seed: the photographs' noise (and the LED
 # errors), and the white target's.
@@ -54,20 +55,38 @@ class Noise:
 
 
 def render_light(maps, light, camera, ior=None, coat_roughness=model.DEFAULT_COAT_ROUGHNESS,
-                 coat_weight=model.DEFAULT_COAT_WEIGHT, values="radiance", rows=None):
-    """The clean image (rows, width, 3) of ``maps`` under one light (a formats.Light)."""
+                 coat_weight=model.DEFAULT_COAT_WEIGHT, values="radiance", rows=None, surface=None):
+    """The clean image (rows, width, 3) of ``maps`` under one light (a formats.Light).
+
+    ``surface`` (:class:`fitter.sim.relief.Relief`): shade with the height map's normals and/or
+    cast its shadows; None: the flat sample of docs/spec.md section 1."""
     rows = rows or (0, maps.height)
     positions = formats.pixel_positions(maps.width, maps.height, maps.pixel_pitch_m, *rows)
     sl = slice(*rows)
-    return _render({name: getattr(maps, name)[sl] for name in formats.MAP_NAMES}, positions, light, camera,
-                   ior or maps.ior, coat_roughness, coat_weight, values)
+    normals = None
+    if surface is not None and surface.normals:
+        normals = relief.surface_normals(maps, *rows)
+        if "height" in maps.extra:
+            positions[..., 2] = maps.extra["height"][sl]
+    image = _render({name: getattr(maps, name)[sl] for name in formats.MAP_NAMES}, positions, light, camera,
+                    ior or maps.ior, coat_roughness, coat_weight, values, normals)
+    if surface is not None and surface.shadows:
+        wi, _ = geometry.light_directions(light, positions)
+        image *= relief.lit_mask(maps.extra["height"], maps.pixel_pitch_m, rows[0], wi)[..., None]
+    return image
 
 
 def _render(arrays, positions, light, camera, ior, coat_roughness=model.DEFAULT_COAT_ROUGHNESS,
-            coat_weight=model.DEFAULT_COAT_WEIGHT, values="radiance"):
-    """docs/spec.md section 2 at pixel ``positions`` (..., 3) with map ``arrays`` (name -> (..., c))."""
+            coat_weight=model.DEFAULT_COAT_WEIGHT, values="radiance", normals=None):
+    """docs/spec.md section 2 at pixel ``positions`` (..., 3) with map ``arrays`` (name -> (..., c)),
+    in the shading frames of unit ``normals`` (..., 3) if given (:mod:`fitter.sim.relief`)."""
     wo = geometry.view_directions(camera, positions)
     wi, irradiance = geometry.light_directions(light, positions)
+    if normals is not None:
+        t, b = relief.shading_frames(normals)
+        irradiance = irradiance / wi[..., 2:3]          # lights are above the plane: wi_z > 0
+        wi, wo = relief.to_frame(wi, t, b, normals), relief.to_frame(wo, t, b, normals)
+        irradiance = irradiance * np.maximum(wi[..., 2:3], 0.0)
     brdf = model.wood_brdf(wi.astype(np.float32), wo.astype(np.float32), arrays["diffuse"],
                            arrays["fiber_color"], arrays["fiber_direction"], arrays["highlight_width"],
                            ior, coat_roughness, coat_weight)
@@ -76,12 +95,12 @@ def _render(arrays, positions, light, camera, ior, coat_roughness=model.DEFAULT_
     return (brdf * irradiance).astype(np.float32)
 
 
-def _render_banded(maps, light, camera, values, band_rows=256):
+def _render_banded(maps, light, camera, values, band_rows=256, surface=None):
     """render_light in row bands (bounded temporaries), into one (H, W, 3) float32 image."""
     image = np.empty((maps.height, maps.width, 3), np.float32)
     for row in range(0, maps.height, band_rows):
         end = min(maps.height, row + band_rows)
-        image[row:end] = render_light(maps, light, camera, values=values, rows=(row, end))
+        image[row:end] = render_light(maps, light, camera, values=values, rows=(row, end), surface=surface)
     return image
 
 
@@ -128,28 +147,31 @@ def rig_lights(rig):
 
 
 def simulate(maps, rig, noise=None, folder=None, progress=null_progress, dtype="half", photography=None,
-             inputs=(), force=False):
+             inputs=(), force=False, surface=None):
     """Write a capture of ``maps`` under ``rig`` (rig.Rig) to ``folder`` atomically; return its path.
 
     The capture has the size of the maps. ``photography`` (:class:`Photography`):
     brackets, white reference, vignetting. ``folder`` must pass :func:`formats.check_output_folder`
-    (``inputs``: what the maps came from; ``force``).
+    (``inputs``: what the maps came from; ``force``). ``surface`` (:class:`relief.Relief`): the
+    height map's normals and shadows; None: a flat sample.
     """
     extra = {"rings": [dataclasses.asdict(r) for r in rig.rings]}
     return simulate_lights(maps, rig_lights(rig), rig.camera_json(), rig.values, noise, folder, progress, dtype,
-                           extra, photography, inputs, force)
+                           extra, photography, inputs, force, surface)
 
 
 def simulate_lights(maps, lights, camera, values="radiance", noise=None, folder=None, progress=null_progress,
-                    dtype="half", extra=None, photography=None, inputs=(), force=False):
+                    dtype="half", extra=None, photography=None, inputs=(), force=False, surface=None):
     """Render ``maps`` under each of ``lights`` (formats.Light) with the NumPy model and write
     the capture, one light at a time (memory: one image, never the stack).
 
     The full scale comes from a pre-pass on every 4th pixel of every 4th row (the
     stack's 99.9th percentile x 1.25, as :func:`write_capture` computes it; a
-    coarser grid for stacks of more than 2^24 such values).
+    coarser grid for stacks of more than 2^24 such values; without shadows).
     """
     formats.check_output_folder(folder, inputs, force)
+    if surface is not None:
+        surface.check(maps)
     noise = noise or Noise()
     photography = photography or Photography()
     if photography.white_albedo is not None:
@@ -162,13 +184,24 @@ def simulate_lights(maps, lights, camera, values="radiance", noise=None, folder=
         stride = max(4, int(np.ceil(np.sqrt(len(lights) * maps.width * maps.height * 3 / 2 ** 24))))
         positions = formats.pixel_positions(maps.width, maps.height, maps.pixel_pitch_m)[::stride, ::stride]
         arrays = {name: getattr(maps, name)[::stride, ::stride] for name in formats.MAP_NAMES}
+        normals = None
+        if surface is not None and surface.normals:
+            normals = relief.subsampled_normals(maps, stride)
+            if "height" in maps.extra:
+                positions[..., 2] = maps.extra["height"][::stride, ::stride]
         falloff = photography.vignette(maps.width, maps.height)[::stride, ::stride] if photography.vignetting else 1.0
         coarse = np.empty((len(lights),) + positions.shape, np.float32)
         for i, light in enumerate(lights):
-            coarse[i] = _render(arrays, positions, light, camera, maps.ior, values=values) * led_factor[i] * falloff
+            coarse[i] = _render(arrays, positions, light, camera, maps.ior, values=values,
+                                normals=normals) * led_factor[i] * falloff
         full_scale = 1.25 * float(np.quantile(coarse, 0.999)) or 1.0
         del coarse
-    render = lambda index: _render_banded(maps, lights[index], camera, values)  # noqa: E731
+    render = lambda index: _render_banded(maps, lights[index], camera, values, surface=surface)  # noqa: E731
+    if surface is not None:
+        extra = {**(extra or {}), "relief": dataclasses.asdict(surface)}
+        if "normal" not in maps.extra:      # truth carries the normal the capture was shaded with
+            normal = geometry.encode_normal(relief.surface_normals(maps, 0, maps.height))
+            maps = dataclasses.replace(maps, extra={**maps.extra, "normal": normal})
     return _write(folder, maps, lights, camera, values, render, noise, progress, dtype, extra, photography,
                   full_scale, inputs, force)
 

@@ -40,6 +40,7 @@ import math
 
 import numpy as np
 
+from .. import geometry
 from ..formats import InputError
 from ..model import canonical_axis
 from .wood_species import PRESETS, Species  # noqa: F401 (the presets live there)
@@ -169,35 +170,18 @@ class Board:
 def generate_rows(species, seed, width, height, pitch_m, row_begin, row_end, board=None):
     """The maps of rows [row_begin, row_end) of a ``width x height`` sample: a dict of
     diffuse, fiber_color, fiber_direction (H, W, 3), highlight_width, height (metres) (H, W)
-    and normal (H, W, 3). Equal to the same rows of a whole-image call."""
+    and normal (H, W, 3: the normal map's RGB, :func:`fitter.geometry.encode_normal`). Equal
+    to the same rows of a whole-image call."""
     board = board or Board(resolve(species)[1], seed, width, height, pitch_m)
     lo, hi = max(row_begin - 1, 0), min(row_end + 1, height)
     fields = _fields(board, lo, hi)
     heights = fields.pop("height")
-    normal = _normal(heights, pitch_m, lo, row_begin, row_end, height)
+    normal = geometry.encode_normal(geometry.height_normals(heights, pitch_m, lo, row_begin, row_end, height))
     keep = slice(row_begin - lo, row_end - lo)
     out = {name: value[keep] for name, value in fields.items()}
     out["height"] = heights[keep].astype(np.float32)
     out["normal"] = normal
     return out
-
-
-def _normal(heights, pitch_m, lo, row_begin, row_end, height):
-    """Unit normals of rows [row_begin, row_end) from central differences of ``heights`` (rows lo..,
-    one row of halo each side where the image has one; one-sided at the image's edges)."""
-    h = heights.astype(np.float64)
-    rows = np.arange(row_begin, row_end)
-    up = np.maximum(rows - 1, 0) - lo
-    down = np.minimum(rows + 1, height - 1) - lo
-    dh_drow = (h[down] - h[up]) / ((down - up)[:, None] * pitch_m)
-    band = h[rows - lo]
-    w = band.shape[1]
-    cols = np.arange(w)
-    left, right = np.maximum(cols - 1, 0), np.minimum(cols + 1, w - 1)
-    dh_dx = (band[:, right] - band[:, left]) / (np.maximum(right - left, 1) * pitch_m)
-    dh_dy = -dh_drow                        # image row grows downward, y upward (docs/spec.md section 1)
-    n = np.stack([-dh_dx, -dh_dy, np.ones_like(dh_dx)], -1)
-    return (n / np.linalg.norm(n, axis=-1, keepdims=True)).astype(np.float32)
 
 
 def _fields(board, row_begin, row_end):

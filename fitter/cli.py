@@ -138,6 +138,9 @@ def check_simulate_arguments(args):
         raise CliError(f"--white-reference albedo must be in (0, 1] in every channel, got "
                        f"{' '.join(str(v) for v in args.white_reference)}")
     _finite("--vignetting", args.vignetting, 0.0, 1.0, high_open=True)
+    _finite("--relief-scale", args.relief_scale, 0.0, 1e4, low_open=True)
+    if args.relief_scale != 1.0 and not (args.relief or args.shadows):
+        raise CliError("--relief-scale needs --relief or --shadows")
     check_rig_arguments(args)
     if not args.maps:
         width, height = args.size
@@ -156,7 +159,8 @@ def cmd_simulate(args):
                                        transfer=args.transfer, image_format=args.image_format,
                                        white_albedo=tuple(args.white_reference) if args.white_reference else None,
                                        vignetting=args.vignetting)
-    surface = relief.Relief(normals=args.relief, shadows=args.shadows) if args.relief or args.shadows else None
+    surface = relief.Relief(normals=args.relief, shadows=args.shadows, scale=args.relief_scale) \
+        if args.relief or args.shadows else None
     start = time.perf_counter()
     simulate.simulate(maps, the_rig, noise, args.output, progress=Bar("simulate", args.quiet),
                       dtype="float" if args.float else "half", photography=photography,
@@ -378,6 +382,8 @@ def build_parser():
     p.add_argument("--float", action="store_true", help="write float EXRs (default half)")
     p.add_argument("--relief", action="store_true", help="shade with the height map's normals (docs/wood.md)")
     p.add_argument("--shadows", action="store_true", help="cast the height map's shadows")
+    p.add_argument("--relief-scale", type=float, default=1.0,
+                   help="multiply the height map by this for --relief and --shadows (default 1)")
     add_rig_arguments(p)
     group = p.add_argument_group("photography (docs/capture.md)")
     group.add_argument("--brackets", type=int, default=0, help="LDR exposures per light (0: one EXR per light)")

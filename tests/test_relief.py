@@ -126,7 +126,7 @@ def test_cli_simulate_relief_writes_what_truth_needs(tmp_path):
     assert cli.main(["simulate", "-o", str(out), "--preset", "maple", "--size", "48", "--pitch", "1e-5",
                      "--noise", "0", "--relief", "--shadows", "-q"]) == 0
     doc = json.loads((out / "capture.json").read_text())
-    assert doc["simulated"]["relief"] == {"normals": True, "shadows": True}
+    assert doc["simulated"]["relief"] == {"normals": True, "shadows": True, "scale": 1.0}
     truth = formats.load_maps(out / "truth")
     made = synth.synthesize("maple", 0, 48, 48, 1e-5)
     np.testing.assert_allclose(truth.extra["height"], made.extra["height"], atol=1e-12)
@@ -146,3 +146,18 @@ def test_relief_needs_a_height_map(tmp_path):
     with pytest.raises(formats.InputError, match="height map"):
         simulate.simulate(maps, rig.Rig(width=8, height=8), folder=tmp_path / "c", surface=relief.Relief())
     assert not (tmp_path / "c").exists()
+
+
+def test_a_relief_scale_multiplies_the_height_that_truth_and_shading_use(tmp_path):
+    maps = synth.synthesize("walnut", 0, 48, 40, 1e-5)
+    simulate.simulate(maps, rig.Rig(width=48, height=40), folder=tmp_path / "c",
+                      surface=relief.Relief(shadows=True, scale=4.0))
+    truth = formats.load_maps(tmp_path / "c" / "truth")
+    np.testing.assert_allclose(truth.extra["height"], 4 * maps.extra["height"], rtol=1e-6, atol=1e-12)
+    np.testing.assert_allclose(geometry.decode_normal(truth.extra["normal"]),
+                               geometry.height_normals(4.0 * maps.extra["height"].astype(np.float64), 1e-5), atol=1e-5)
+    assert json.loads((tmp_path / "c" / "capture.json").read_text())["simulated"]["relief"]["scale"] == 4.0
+    light = formats.Light("a", direction=np.array([0.0, 0.5, 0.866]), irradiance=np.ones(3))
+    steep = simulate.render_light(relief.scaled(maps, 4.0), light, {"type": "orthographic"}, surface=relief.Relief())
+    mild = simulate.render_light(maps, light, {"type": "orthographic"}, surface=relief.Relief())
+    assert not np.allclose(steep, mild, rtol=1e-3)

@@ -24,16 +24,31 @@ from ..formats import InputError
 
 @dataclasses.dataclass
 class Relief:
-    """normals: shade with the height map's normal; shadows: cast the height map's shadows."""
+    """normals: shade with the height map's normal; shadows: cast the height map's shadows;
+    scale: multiply the height map by this first (1: as it is; more: an exaggerated relief)."""
     normals: bool = True
     shadows: bool = False
+    scale: float = 1.0
 
     def check(self, maps):
         """InputError unless ``maps`` carries what this relief needs."""
-        if self.shadows and "height" not in maps.extra:
-            raise InputError("shadows need a height map ('height' in the maps)")
+        if not (np.isfinite(self.scale) and self.scale > 0):
+            raise InputError(f"the relief scale must be a positive number, got {self.scale}")
+        if (self.shadows or self.scale != 1.0) and "height" not in maps.extra:
+            raise InputError(f"{'shadows' if self.shadows else 'a relief scale'} need a height map "
+                             f"('height' in the maps)")
         if self.normals and not ({"height", "normal"} & set(maps.extra)):
             raise InputError("relief needs a height map or a normal map ('height' or 'normal' in the maps)")
+
+
+def scaled(maps, scale):
+    """``maps`` with its height map times ``scale`` and the normal map of that height (a copy of both)."""
+    if scale == 1.0:
+        return maps
+    heights = (maps.extra["height"] * np.float32(scale)).astype(np.float32)
+    extra = {**{k: v for k, v in maps.extra.items() if k != "normal"}, "height": heights}
+    maps = dataclasses.replace(maps, extra=extra)
+    return dataclasses.replace(maps, extra={**extra, "normal": geometry.encode_normal(surface_normals(maps, 0, maps.height))})
 
 
 def surface_normals(maps, row_begin, row_end):

@@ -172,6 +172,7 @@ def simulate_lights(maps, lights, camera, values="radiance", noise=None, folder=
     formats.check_output_folder(folder, inputs, force)
     if surface is not None:
         surface.check(maps)
+        maps = relief.scaled(maps, surface.scale)
     noise = noise or Noise()
     photography = photography or Photography()
     if photography.white_albedo is not None:

@@ -138,6 +138,14 @@ def check_simulate_arguments(args):
         raise CliError(f"--white-reference albedo must be in (0, 1] in every channel, got "
                        f"{' '.join(str(v) for v in args.white_reference)}")
     _finite("--vignetting", args.vignetting, 0.0, 1.0, high_open=True)
+    _finite("--defocus", args.defocus, 0.0, 100.0)
+    _finite("--led-beam", args.led_beam, 0.0, 1000.0)
+    if not 1 <= args.jpeg_quality <= 100:
+        raise CliError(f"--jpeg-quality must be 1 to 100, got {args.jpeg_quality}")
+    if args.image_format == "jpg" and args.bracket_bits != 8:
+        raise CliError("--image-format jpg is 8-bit: use --bracket-bits 8")
+    if args.image_format == "jpg" and not args.brackets and not args.jpeg:
+        raise CliError("--image-format jpg needs --brackets N (or --jpeg)")
     _finite("--relief-scale", args.relief_scale, 0.0, 1e4, low_open=True)
     if args.relief_scale != 1.0 and not (args.relief or args.shadows):
         raise CliError("--relief-scale needs --relief or --shadows")
@@ -155,10 +163,13 @@ def cmd_simulate(args):
     the_rig = rig_from_args(args, maps.width, maps.height, maps.pixel_pitch_m)
     noise = simulate.Noise(relative=args.noise, read=args.read_noise, bits=args.bits,
                            led_error=args.led_error, seed=args.seed)
+    if args.jpeg:       # one 8-bit sRGB JPEG per light, as RTI domes write
+        args.brackets, args.image_format, args.bracket_bits, args.transfer = max(args.brackets, 1), "jpg", 8, "srgb"
     photography = simulate.Photography(brackets=args.brackets, ratio=args.bracket_ratio, bits=args.bracket_bits,
                                        transfer=args.transfer, image_format=args.image_format,
                                        white_albedo=tuple(args.white_reference) if args.white_reference else None,
-                                       vignetting=args.vignetting)
+                                       vignetting=args.vignetting, defocus_px=args.defocus, led_beam=args.led_beam,
+                                       jpeg_quality=args.jpeg_quality)
     surface = relief.Relief(normals=args.relief, shadows=args.shadows, scale=args.relief_scale) \
         if args.relief or args.shadows else None
     start = time.perf_counter()
@@ -390,10 +401,16 @@ def build_parser():
     group.add_argument("--bracket-ratio", type=float, default=4.0, help="exposure ratio between brackets (default 4)")
     group.add_argument("--bracket-bits", type=int, choices=(8, 16), default=8, help="LDR bit depth (default 8)")
     group.add_argument("--transfer", choices=("srgb", "linear"), default="srgb", help="LDR transfer curve")
-    group.add_argument("--image-format", choices=("png", "tif"), default="png", help="LDR file format")
+    group.add_argument("--image-format", choices=("png", "tif", "jpg"), default="png", help="LDR file format")
+    group.add_argument("--jpeg", action="store_true",
+                       help="one 8-bit sRGB JPEG per light, as RTI domes write (--brackets 1 --image-format jpg)")
+    group.add_argument("--jpeg-quality", type=int, default=95, help="JPEG quality, 1 to 100 (default 95)")
     group.add_argument("--white-reference", type=float, nargs=3, metavar=("R", "G", "B"), default=None,
                        help="also photograph a white target of this albedo under every light")
     group.add_argument("--vignetting", type=float, default=0.0, help="unknown camera falloff 1 - v r^2")
+    group.add_argument("--defocus", type=float, default=0.0, help="defocus: Gaussian blur of this std, pixels")
+    group.add_argument("--led-beam", type=float, default=0.0,
+                       help="LED beam falloff cos^M off each LED's axis (aimed at the sample centre); 0: none")
     p.set_defaults(func=cmd_simulate)
 
     p = sub.add_parser("fit", help="capture folder -> maps folder (docs/spec.md section 5)")

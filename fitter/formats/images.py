@@ -210,6 +210,8 @@ class ImageWriter:
             spec.attribute("png:compressionLevel", 3)   # previews: fast zlib, files a little larger
         if self.is_exr:
             spec.attribute("compression", compression)
+        elif self.path.suffix.lower() in (".jpg", ".jpeg") and compression.startswith("jpeg:"):
+            spec.attribute("compression", compression)      # jpeg:QUALITY
         elif self.path.suffix.lower() in (".tif", ".tiff"):
             spec.attribute("tiff:RowsPerStrip", 16)     # small strips: band reads stay small
         self._out = oiio.ImageOutput.create(str(self.path))
@@ -362,14 +364,15 @@ class ImageWriter:
             self.discard()
 
 
-def write_image(path, pixels, channel_names=None, dtype="half"):
+def write_image(path, pixels, channel_names=None, dtype="half", compression="zip"):
     """Write (height, width[, channels]) pixels as EXR (``dtype`` half or float) or PNG/TIFF/JPEG
-    (uint8, or uint16 with ``dtype="uint16"`` or uint16 pixels, PNG and TIFF only)."""
+    (uint8, or uint16 with ``dtype="uint16"`` or uint16 pixels, PNG and TIFF only).
+    ``compression``: an EXR's, or ``"jpeg:QUALITY"`` for a JPEG (else OpenImageIO's default)."""
     pixels = np.asarray(pixels)
     if pixels.ndim == 2:
         pixels = pixels[..., None]
     height, width, nchannels = pixels.shape
     if pixels.dtype == np.uint16 and Path(path).suffix.lower() != ".exr":
         dtype = "uint16"
-    with ImageWriter(path, width, height, nchannels, dtype, channel_names) as writer:
+    with ImageWriter(path, width, height, nchannels, dtype, channel_names, compression) as writer:
         writer.write_rows(0, pixels)

@@ -14,6 +14,7 @@ import numpy as np
 from .. import formats, geometry, model
 from ..progress import null_progress
 from . import relief
+from .camera import Photography  # noqa: F401 (simulate.Photography: the camera's options)
 
 # Offsets of the noise generators' seeds from Noise.seed: the photographs' noise (and the LED
 # errors), and the white target's.
@@ -104,36 +105,6 @@ def _render_banded(maps, light, camera, values, band_rows=256, surface=None):
     return image
 
 
-@dataclasses.dataclass
-class Photography:
-    """How the simulated camera records each light (docs/spec.md section 3, docs/capture.md).
-
-    brackets:     0 writes one EXR per light (values as rendered); N > 0 writes N
-                  LDR exposures per light, ``ratio`` apart, clipped and quantised
-                  to ``bits`` with the ``transfer`` curve, as ``image_format`` files.
-                  The shortest exposure maps the full scale (Noise.full_scale) to code 1.
-    white_albedo: also photograph a flat white target of this albedo (RGB) under
-                  every light (``white_reference``); its noise is the sample's
-                  relative noise / sqrt(white_frames) (an average of frames).
-    vignetting:   camera falloff 1 - v r^2 (r = 1 at the image corner) on every
-                  photograph, unknown to the fitter (the white reference measures it).
-    """
-    brackets: int = 0
-    ratio: float = 4.0
-    bits: int = 8
-    transfer: str = "srgb"
-    image_format: str = "png"
-    white_albedo: tuple | None = None
-    white_frames: int = 8
-    vignetting: float = 0.0
-
-    def vignette(self, width, height):
-        """(H, W, 1) float32 falloff."""
-        y, x = np.mgrid[0:height, 0:width].astype(np.float64)
-        r2 = ((x + 0.5 - width / 2) ** 2 + (y + 0.5 - height / 2) ** 2) / ((width / 2) ** 2 + (height / 2) ** 2)
-        return (1.0 - self.vignetting * r2).astype(np.float32)[..., None]
-
-
 def rig_lights(rig):
     """The capture lights (formats.Light) of a rig.Rig, files named orbit_NNN.exr."""
     lights = []
@@ -195,6 +166,9 @@ def simulate_lights(maps, lights, camera, values="radiance", noise=None, folder=
         for i, light in enumerate(lights):
             coarse[i] = _render(arrays, positions, light, camera, maps.ior, values=values,
                                 normals=normals) * led_factor[i] * falloff
+            beam = photography.beam(light, positions)
+            if beam is not None:
+                coarse[i] *= beam
         full_scale = 1.25 * float(np.quantile(coarse, 0.999)) or 1.0
         del coarse
     render = lambda index: _render_banded(maps, lights[index], camera, values, surface=surface)  # noqa: E731
@@ -244,8 +218,8 @@ def _write(folder, maps, lights, camera, values, render, noise, progress, dtype,
                                       read=noise.read / np.sqrt(max(photography.white_frames, 1)), bits=0, led_error=0.0)
     white_rng = np.random.default_rng(noise.seed + WHITE_SEED_OFFSET)
     simulated = {"noise": dataclasses.asdict(noise), **(extra or {})}
-    if bracketed or white or photography.vignetting:
-        simulated["photography"] = dataclasses.asdict(photography)
+    if photography.has_effects:
+        simulated["photography"] = photography.record()
     out_lights, white_sources = [], []
     with formats.atomic_folder(folder, inputs, force) as staging:
 
@@ -260,25 +234,29 @@ def _write(folder, maps, lights, camera, values, render, noise, progress, dtype,
             for k, seconds in enumerate(times):
                 name = f"{stem}_e{k}.{photography.image_format}"
                 codes = hdr.expose(image, seconds, photography.transfer, photography.bits)
-                formats.write_image(staging / name, codes)
+                formats.write_image(staging / name, codes, compression=f"jpeg:{photography.jpeg_quality}")
                 sources.append((name, seconds))
             return sources
 
         for index, light in enumerate(lights):
             image = render(index) * led_factor[index].astype(np.float32)
-            if falloff is not None:
-                image = image * falloff
+            positions = formats.pixel_positions(maps.width, maps.height, maps.pixel_pitch_m) \
+                if white or photography.led_beam else None
+            beam = photography.beam(light, positions) if photography.led_beam else None
+            if beam is not None:
+                image = image * beam
+            image = photography.optics(image, falloff)
             stem = light.file.rsplit(".", 1)[0] if light.file else f"orbit_{index:03d}"
             sources = record(stem, image, sample_noise, rng)
             out_lights.append(dataclasses.replace(light, file=None if bracketed else sources[0][0],
                                                   exposures=sources if bracketed else None))
             if white:
                 # A Lambertian target under the same (true) LED: L = a / pi * E cos (docs/spec.md section 2).
-                positions = formats.pixel_positions(maps.width, maps.height, maps.pixel_pitch_m)
                 _, irradiance = geometry.light_directions(light, positions)
                 target = (np.asarray(photography.white_albedo) / np.pi * irradiance * led_factor[index]).astype(np.float32)
-                if falloff is not None:
-                    target = target * falloff
+                if beam is not None:
+                    target = target * beam
+                target = photography.optics(target, falloff)
                 white_sources.append(record(f"white_{index:03d}", target, white_noise, white_rng))
             progress(index + 1, len(lights), "simulate")
         capture = formats.Capture(Path(folder), maps.width, maps.height, maps.pixel_pitch_m, maps.ior,

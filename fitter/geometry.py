@@ -23,7 +23,8 @@ def light_directions(light, positions):
     radiance = f_r(wi, wo) * irradiance (docs/spec.md section 2)."""
     if light.is_point:
         offset = np.asarray(light.position_m, dtype=np.float64) - positions
-        dist2 = np.sum(offset * offset, axis=-1, keepdims=True)
+        dist2 = (offset[..., 0] * offset[..., 0] + offset[..., 1] * offset[..., 1]
+                 + offset[..., 2] * offset[..., 2])[..., None]      # np.sum's order, faster
         wi = offset / np.sqrt(dist2)
         irradiance = np.asarray(light.intensity) * wi[..., 2:3] / dist2
         return wi, irradiance

@@ -18,7 +18,7 @@ import dataclasses
 
 import numpy as np
 
-from .. import geometry
+from .. import geometry, model
 from ..formats import InputError
 
 
@@ -77,14 +77,23 @@ def shading_frames(normals):
     tangent plane of n, B = n x T."""
     nx, ny, nz = normals[..., 0], normals[..., 1], normals[..., 2]
     inv = 1.0 / np.sqrt(np.maximum(1.0 - nx * nx, 1e-12))
-    t = np.stack([(1.0 - nx * nx) * inv, -nx * ny * inv, -nx * nz * inv], axis=-1)
-    b = np.cross(normals, t)
+    t = model.component_planes(normals.shape[:-1], normals.dtype)
+    np.multiply(1.0 - nx * nx, inv, out=t[..., 0])
+    np.multiply(-nx * ny, inv, out=t[..., 1])
+    np.multiply(-nx * nz, inv, out=t[..., 2])
+    b = model.component_planes(normals.shape[:-1], normals.dtype)      # n x t
+    np.subtract(ny * t[..., 2], nz * t[..., 1], out=b[..., 0])
+    np.subtract(nz * t[..., 0], nx * t[..., 2], out=b[..., 1])
+    np.subtract(nx * t[..., 1], ny * t[..., 0], out=b[..., 2])
     return t, b
 
 
 def to_frame(w, t, b, n):
     """Components (..., 3) of directions ``w`` (..., 3) in the frame (t, b, n)."""
-    return np.stack([np.sum(w * t, -1), np.sum(w * b, -1), np.sum(w * n, -1)], axis=-1)
+    out = model.component_planes(np.broadcast_shapes(w.shape, t.shape)[:-1], np.result_type(w, t))
+    for k, axis in enumerate((t, b, n)):
+        np.add(w[..., 0] * axis[..., 0] + w[..., 1] * axis[..., 1], w[..., 2] * axis[..., 2], out=out[..., k])
+    return out
 
 
 def lit_mask(heights, pitch_m, row_begin, wi):

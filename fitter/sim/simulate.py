@@ -6,6 +6,7 @@ model. The ground-truth maps are written beside the images in ``truth/``.
 """
 from __future__ import annotations
 
+import concurrent.futures
 import dataclasses
 from pathlib import Path
 
@@ -69,20 +70,21 @@ def render_light(maps, light, camera, ior=None, coat_roughness=model.DEFAULT_COA
         normals = relief.surface_normals(maps, *rows)
         if "height" in maps.extra:
             positions[..., 2] = maps.extra["height"][sl]
+    incident = geometry.light_directions(light, positions)
     image = _render({name: getattr(maps, name)[sl] for name in formats.MAP_NAMES}, positions, light, camera,
-                    ior or maps.ior, coat_roughness, coat_weight, values, normals)
+                    ior or maps.ior, coat_roughness, coat_weight, values, normals, incident)
     if surface is not None and surface.shadows:
-        wi, _ = geometry.light_directions(light, positions)
-        image *= relief.lit_mask(maps.extra["height"], maps.pixel_pitch_m, rows[0], wi)[..., None]
+        image *= relief.lit_mask(maps.extra["height"], maps.pixel_pitch_m, rows[0], incident[0])[..., None]
     return image
 
 
 def _render(arrays, positions, light, camera, ior, coat_roughness=model.DEFAULT_COAT_ROUGHNESS,
-            coat_weight=model.DEFAULT_COAT_WEIGHT, values="radiance", normals=None):
+            coat_weight=model.DEFAULT_COAT_WEIGHT, values="radiance", normals=None, incident=None):
     """docs/spec.md section 2 at pixel ``positions`` (..., 3) with map ``arrays`` (name -> (..., c)),
-    in the shading frames of unit ``normals`` (..., 3) if given (:mod:`fitter.sim.relief`)."""
+    in the shading frames of unit ``normals`` (..., 3) if given (:mod:`fitter.sim.relief`).
+    ``incident``: geometry.light_directions(light, positions), if the caller has it."""
     wo = geometry.view_directions(camera, positions)
-    wi, irradiance = geometry.light_directions(light, positions)
+    wi, irradiance = incident if incident is not None else geometry.light_directions(light, positions)
     if normals is not None:
         t, b = relief.shading_frames(normals)
         irradiance = irradiance / wi[..., 2:3]          # lights are above the plane: wi_z > 0
@@ -228,7 +230,8 @@ def _write(folder, maps, lights, camera, values, render, noise, progress, dtype,
             if not image_noise.is_clean:
                 image = add_noise(image, image_noise, full_scale, image_rng)
             if not bracketed:
-                formats.write_image(staging / f"{stem}.exr", image, dtype=dtype)
+                # zlib level 1: a third less time than the default level, the same pixels.
+                formats.write_image(staging / f"{stem}.exr", image, dtype=dtype, compression="zip:1")
                 return [(f"{stem}.exr", 1.0)]
             sources = []
             for k, seconds in enumerate(times):
@@ -238,8 +241,8 @@ def _write(folder, maps, lights, camera, values, render, noise, progress, dtype,
                 sources.append((name, seconds))
             return sources
 
-        for index, light in enumerate(lights):
-            image = render(index) * led_factor[index].astype(np.float32)
+        def record_light(index, light, image):
+            image = image * led_factor[index].astype(np.float32)
             positions = formats.pixel_positions(maps.width, maps.height, maps.pixel_pitch_m) \
                 if white or photography.led_beam else None
             beam = photography.beam(light, positions) if photography.led_beam else None
@@ -259,6 +262,19 @@ def _write(folder, maps, lights, camera, values, render, noise, progress, dtype,
                 target = photography.optics(target, falloff)
                 white_sources.append(record(f"white_{index:03d}", target, white_noise, white_rng))
             progress(index + 1, len(lights), "simulate")
+
+        # The next light renders in a thread while this one gets its noise and is written.
+        pool = concurrent.futures.ThreadPoolExecutor(1)
+        pending = pool.submit(render, 0) if lights else None
+        try:
+            for index, light in enumerate(lights):
+                image = pending.result()
+                if index + 1 < len(lights):
+                    pending = pool.submit(render, index + 1)
+                record_light(index, light, image)
+        finally:
+            pool.shutdown(wait=True, cancel_futures=True)
+
         capture = formats.Capture(Path(folder), maps.width, maps.height, maps.pixel_pitch_m, maps.ior,
                                   values, camera, out_lights, extra={"truth": "truth", "simulated": simulated},
                                   transfer=photography.transfer if bracketed else "srgb",
@@ -271,14 +287,24 @@ def _write(folder, maps, lights, camera, values, render, noise, progress, dtype,
     return Path(folder)
 
 
-def add_noise(image, noise, full_scale, rng):
-    """Shot-like, read noise and quantisation of :class:`Noise` on one clean image (not the LED error)."""
+def add_noise(image, noise, full_scale, rng, band_rows=128):
+    """Shot-like, read noise and quantisation of :class:`Noise` on one clean image (not the LED error).
+
+    Row band by row band (bounded temporaries), drawing the same numbers in the same order as
+    whole-image draws: all the shot-like noise, then all the read noise."""
     out = image.astype(np.float64)
+    bands = [slice(row, min(row + band_rows, out.shape[0])) for row in range(0, out.shape[0], band_rows)]
     if noise.relative:
-        out = out + noise.relative * np.abs(out) * rng.standard_normal(out.shape)
+        for band in bands:
+            term = np.abs(out[band])
+            term *= noise.relative
+            term *= rng.standard_normal(term.shape)
+            out[band] += term
     if noise.read:
-        out = out + noise.read * full_scale * rng.standard_normal(out.shape)
+        for band in bands:
+            out[band] += noise.read * full_scale * rng.standard_normal(out[band].shape)
     if noise.bits:
         levels = 2 ** noise.bits - 1
-        out = np.round(np.clip(out / full_scale, 0.0, 1.0) * levels) / levels * full_scale
-    return np.maximum(out, 0.0).astype(np.float32)
+        for band in bands:
+            out[band] = np.round(np.clip(out[band] / full_scale, 0.0, 1.0) * levels) / levels * full_scale
+    return np.maximum(out, 0.0, out=out).astype(np.float32)

@@ -23,9 +23,9 @@ from fitter import formats  # noqa: E402
 
 CASES = {
     "oak": "--preset oak --size 96x64 --pitch 5e-5",
-    "walnut_camera": "--preset walnut --size 64 --noise 0.02 --bits 10 --led-error 0.03 --camera pinhole "
+    "walnut_camera": "--preset walnut --size 300x280 --noise 0.02 --read-noise 0.01 --bits 10 --led-error 0.03 --camera pinhole "
                      "--vignetting 0.2 --intensity-spread 0.05 --values radiance",
-    "ash_brackets": "--preset ash --size 48 --brackets 3 --white-reference 0.8 0.8 0.8",
+    "ash_brackets": "--preset ash --size 160x40 --brackets 3 --white-reference 0.8 0.8 0.8",
 }
 
 

@@ -13,7 +13,10 @@ from pathlib import Path
 
 import bpy
 
-from .core import formats, materials as shader_materials, rig_scene, simulate
+import numpy as np
+
+from .core import formats, materials as shader_materials, relief, rig_scene, simulate
+from .core import geometry as frames
 
 
 def cycles_capture(context, params):
@@ -23,8 +26,16 @@ def cycles_capture(context, params):
     The frames render in a throw-away scene holding only the sample (with the
     probe material) and the rig camera; the probe is an emission shader, so the
     LEDs themselves are not rendered. Closing the generator (ESC) removes all of it.
+
+    With ``params["surface"]`` (a relief.Relief) the sample is its height map as a mesh
+    (``rig_scene.relief_mesh``): the probe shades with the normal map and, with shadows,
+    traces a ray to the LED through that mesh (docs/shaders.md, "Relief in the capture").
     """
     geometry, maps, noise = params["geometry"], params["maps"], params["noise"]
+    surface = params.get("surface")
+    if surface is not None:
+        surface.check(maps)
+        maps = relief.scaled(maps, surface.scale)
     lights, sample, camera = geometry["lights"], geometry["sample"], geometry["camera"]
     materials = shader_materials()
     scene = context.scene
@@ -33,9 +44,19 @@ def cycles_capture(context, params):
     probe = materials.make_material(params["maps_dir"], variant="probe", name="Woodscan Probe",
                                     relative_paths=False)
     scene.render.engine, scene.cycles.shading_system, scene.cycles.device = saved
+    # The probe is seen by camera rays only: no light sampling of its emission (with a fine relief
+    # mesh, Cycles would otherwise build a light of every triangle, every frame).
+    probe.cycles.emission_sampling = "NONE"
     render_dir = Path(tempfile.mkdtemp(prefix="woodscan-frames-"))
     capture_scene = bpy.data.scenes.new("Woodscan Capture")
-    mesh = sample.data.copy()
+    if surface is None:
+        mesh = sample.data.copy()
+    else:
+        mesh = rig_scene.relief_mesh("Woodscan Relief", maps.extra["height"], maps.pixel_pitch_m)
+        normals = relief.surface_normals(maps, 0, maps.height) if surface.normals else \
+            np.broadcast_to(np.float32([0, 0, 1]), (maps.height, maps.width, 3))
+        formats.write_image(render_dir / "normal.exr", frames.encode_normal(normals), dtype="float")
+        materials.set_probe_relief(probe, render_dir / "normal.exr", surface.shadows, maps.pixel_pitch_m)
     mesh.materials.clear()
     mesh.materials.append(probe)
     probe_sample = bpy.data.objects.new("Woodscan Probe Sample", mesh)
@@ -60,7 +81,7 @@ def cycles_capture(context, params):
         simulate.write_capture(params["folder"], maps, lights, geometry["camera_json"], "radiance", images, noise,
                                dtype="half", extra={"renderer": "cycles", "samples": params["samples"],
                                                     "rings": [dataclasses.asdict(r) for r in params["rings"]]},
-                               inputs=[params["maps_dir"]])
+                               inputs=[params["maps_dir"]], surface=surface)
         yield total, total, "write"
         return Path(params["folder"])
     finally:

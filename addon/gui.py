@@ -75,6 +75,9 @@ class WOODSCAN_PT_simulate(_Panel, bpy.types.Panel):
         layout.row().prop(settings, "simulation", expand=True)
         if settings.simulation == "cycles":
             layout.prop(settings, "samples")
+        row = layout.row(align=True)
+        row.prop(settings, "relief", toggle=True)
+        row.prop(settings, "shadows", toggle=True)
         layout.prop(settings, "capture_dir")
         row = layout.row()
         row.enabled = not settings.running

@@ -23,7 +23,7 @@ from bpy.props import IntProperty, StringProperty
 
 from . import jobs, scene_data
 from .capture import cycles_capture
-from .core import fitting, formats, pipeline, preview, rig, simulate, synth
+from .core import fitting, formats, pipeline, preview, relief, rig, simulate, synth
 from .core import materials as shader_materials, mitsuba as core_mitsuba
 from .properties import DEFAULT_WORK_DIR, with_settings
 
@@ -182,7 +182,7 @@ def _rings_from_settings(settings):
                      height_m=settings.ring_height_m if by_height else None, radius_m=settings.radius_m)]
 
 
-@with_settings("capture_dir", "simulation", "samples", "noise_relative", "noise_bits")
+@with_settings("capture_dir", "simulation", "samples", "noise_relative", "noise_bits", "relief", "shadows")
 class WOODSCAN_OT_simulate_capture(bpy.types.Operator, _Settings, jobs.LongOperator):
     """Render the capture of the sample under every LED of the rig (one frame per LED)"""
     bl_idname = "woodscan.simulate_capture"
@@ -207,14 +207,23 @@ class WOODSCAN_OT_simulate_capture(bpy.types.Operator, _Settings, jobs.LongOpera
         return {"geometry": geometry, "maps": maps, "maps_dir": maps_dir, "noise": noise,
                 "folder": folder,
                 "method": self.setting(context, "simulation"), "samples": self.setting(context, "samples"),
-                "rings": _rings_from_settings(context.scene.woodscan)}
+                "rings": _rings_from_settings(context.scene.woodscan), "surface": self._surface(context, maps)}
+
+    def _surface(self, context, maps):
+        """The relief.Relief of the Relief and Shadows settings, checked against the maps; None: flat."""
+        normals, shadows = self.setting(context, "relief"), self.setting(context, "shadows")
+        if not (normals or shadows):
+            return None
+        surface = relief.Relief(normals=normals, shadows=shadows)
+        surface.check(maps)
+        return surface
 
     def _numpy(self, params, progress):
         geometry = params["geometry"]
         return simulate.simulate_lights(params["maps"], geometry["lights"], geometry["camera_json"], "radiance",
                                         params["noise"], params["folder"], progress=progress,
                                         extra={"renderer": "numpy", "rings": [dataclasses.asdict(r) for r in params["rings"]]},
-                                        inputs=[params["maps_dir"]])
+                                        inputs=[params["maps_dir"]], surface=params["surface"])
 
     def start(self, context, params):
         if params["method"] == "numpy":

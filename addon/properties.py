@@ -88,6 +88,10 @@ SETTINGS = {
     "simulation": EnumProperty(name="Renderer", items=SIMULATION_ITEMS, default="cycles"),
     "samples": IntProperty(name="Samples", description="Cycles samples per pixel", default=1, min=1,
                            soft_max=64),
+    "relief": BoolProperty(name="Relief", description="Shade with the sample's height map (its normals)",
+                           default=False),
+    "shadows": BoolProperty(name="Shadows", description="The height map's cast shadows (Cycles: a shadow "
+                            "ray to each LED through the relief mesh)", default=False),
     "capture_dir": _folder("Capture", "Capture folder: Simulate capture writes it, Fit reads it"),
 
     # Fit

@@ -108,3 +108,43 @@ def frame_render_settings(scene, width, height, samples=1, pixel_filter="BOX"):
     image_settings.color_mode = "RGB"
     image_settings.color_depth = "32"
     image_settings.exr_codec = "ZIP"
+
+
+def relief_mesh(name, heights, pitch_m):
+    """The sample as geometry: a grid with one vertex at each pixel centre at its height (metres)
+    above the plane, and one more ring of vertices outside (the edge heights continued), so the
+    whole image lies inside; normal +Z side up, UVs at the pixel centres, smooth shaded.
+
+    heights: (H, W), image row 0 at the top (docs/spec.md section 1). The sample's frame is the
+    object's, as for :func:`plane_mesh`. The probe shader shades with the normal map, not with this
+    mesh's normals (docs/shaders.md): the mesh places each pixel at its height and casts shadows.
+    """
+    h = np.pad(np.asarray(heights, np.float64), 1, mode="edge")
+    rows, cols = h.shape
+    height, width = rows - 2, cols - 2
+    col = np.arange(cols) - 1.0
+    row = np.arange(rows) - 1.0
+    x = (col + 0.5 - width / 2) * pitch_m
+    y = (height / 2 - row - 0.5) * pitch_m
+    xx, yy = np.meshgrid(x, y)
+    verts = np.stack([xx, yy, h], -1).reshape(-1, 3)
+    index = np.arange(rows * cols).reshape(rows, cols)
+    # Quads counter-clockwise seen from +Z: (r+1, c), (r+1, c+1), (r, c+1), (r, c); row r+1 is lower.
+    quads = np.stack([index[1:, :-1], index[1:, 1:], index[:-1, 1:], index[:-1, :-1]], -1).reshape(-1)
+    mesh = bpy.data.meshes.new(name)
+    mesh.vertices.add(len(verts))
+    mesh.vertices.foreach_set("co", verts.astype(np.float32).ravel())
+    mesh.loops.add(len(quads))
+    mesh.loops.foreach_set("vertex_index", quads.astype(np.int32))
+    faces = len(quads) // 4
+    mesh.polygons.add(faces)
+    mesh.polygons.foreach_set("loop_start", (4 * np.arange(faces)).astype(np.int32))
+    uv_x = (col + 0.5) / width
+    uv_y = 1.0 - (row + 0.5) / height
+    uvs = np.stack(np.meshgrid(uv_x, uv_y), -1).reshape(-1, 2)[quads]
+    layer = mesh.uv_layers.new(name="UVMap")
+    layer.uv.foreach_set("vector", uvs.astype(np.float32).ravel())
+    mesh.polygons.foreach_set("use_smooth", np.ones(faces, bool))
+    mesh.update()
+    mesh.validate()
+    return mesh

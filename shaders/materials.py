@@ -233,14 +233,28 @@ def _build_material(files, variant, name, ior, coat_roughness, coat_weight, fibe
     return material
 
 
-def set_probe_light(material, position_m, intensity_rgb):
-    """Point the probe material's one light at ``position_m`` (world, metres) with RGB intensity."""
+def set_probe_relief(material, normal_map, shadows, pixel_pitch_m):
+    """Shade the probe material with ``normal_map`` (an EXR of (n + 1) / 2, the object's frame) and,
+    with ``shadows``, trace a ray to its light (the mesh must be the sample's relief,
+    ``capture_rig.relief_mesh``; the ray starts a hundredth of a pixel off the surface)."""
+    node = _probe_node(material)
+    node.inputs["NormalMap"].default_value = str(normal_map)
+    node.inputs["Shadows"].default_value = 1 if shadows else 0
+    node.inputs["ShadowBias"].default_value = 0.01 * float(pixel_pitch_m)
+
+
+def _probe_node(material):
     for node in material.node_tree.nodes:
         if node.bl_idname == "ShaderNodeScript" and "LightPosition" in node.inputs:
-            node.inputs["LightPosition"].default_value = [float(v) for v in position_m]
-            rgb = [float(v) for v in intensity_rgb]
-            socket = node.inputs["LightIntensity"]
-            socket.default_value = rgb if len(socket.default_value) == 3 else rgb + [1.0]
-            return
+            return node
     raise ValueError(f"material {material.name!r} is not a Woodscan probe material (make_material(..., variant='probe'))")
+
+
+def set_probe_light(material, position_m, intensity_rgb):
+    """Point the probe material's one light at ``position_m`` (world, metres) with RGB intensity."""
+    node = _probe_node(material)
+    node.inputs["LightPosition"].default_value = [float(v) for v in position_m]
+    rgb = [float(v) for v in intensity_rgb]
+    socket = node.inputs["LightIntensity"]
+    socket.default_value = rgb if len(socket.default_value) == 3 else rgb + [1.0]
 

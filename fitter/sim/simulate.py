@@ -174,21 +174,31 @@ def simulate_lights(maps, lights, camera, values="radiance", noise=None, folder=
         full_scale = 1.25 * float(np.quantile(coarse, 0.999)) or 1.0
         del coarse
     render = lambda index: _render_banded(maps, lights[index], camera, values, surface=surface)  # noqa: E731
-    if surface is not None:
-        extra = {**(extra or {}), "relief": dataclasses.asdict(surface)}
-        if "normal" not in maps.extra:      # truth carries the normal the capture was shaded with
-            normal = geometry.encode_normal(relief.surface_normals(maps, 0, maps.height))
-            maps = dataclasses.replace(maps, extra={**maps.extra, "normal": normal})
+    maps, extra = _relief_truth(maps, surface, extra)
     return _write(folder, maps, lights, camera, values, render, noise, progress, dtype, extra, photography,
                   full_scale, inputs, force)
 
 
+def _relief_truth(maps, surface, extra):
+    """(maps, extra) for a capture shaded with ``surface``: capture.json's ``simulated`` records it,
+    and truth carries the normal map the capture was shaded with (made from the height if need be)."""
+    if surface is None:
+        return maps, extra
+    extra = {**(extra or {}), "relief": dataclasses.asdict(surface)}
+    if "normal" not in maps.extra:
+        normal = geometry.encode_normal(relief.surface_normals(maps, 0, maps.height))
+        maps = dataclasses.replace(maps, extra={**maps.extra, "normal": normal})
+    return maps, extra
+
+
 def write_capture(folder, maps, lights, camera, values, images, noise=None, progress=null_progress,
-                  dtype="half", extra=None, inputs=(), force=False):
+                  dtype="half", extra=None, inputs=(), force=False, surface=None):
     """Apply the noise model to clean ``images`` (one (H, W, 3) per light) and write them, capture.json
     and the truth maps (``truth/``) to ``folder``, atomically. Used by the NumPy simulator and by
-    the add-on's Cycles renders alike, so both get the same noise."""
+    the add-on's Cycles renders alike, so both get the same noise. ``surface``: the relief.Relief
+    the images were rendered with (``maps`` already scaled by it), recorded with truth's normal."""
     formats.check_output_folder(folder, inputs, force)
+    maps, extra = _relief_truth(maps, surface, extra)
     noise = noise or Noise()
     full_scale = noise.full_scale
     if not full_scale:

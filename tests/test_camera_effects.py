@@ -146,3 +146,16 @@ def test_the_led_beam_reaches_the_white_reference(tmp_path):
         spread[beam] = np.ptp(signal[..., 0] / signal[..., 0].mean(axis=0, keepdims=True))
     # Without the white target's beam the BRDF would vary by the beam's 1 - cos^40 (about 1.5% here).
     assert spread[40.0] < spread[0.0] + 1e-4
+
+
+def test_write_capture_applies_the_camera_effects_to_given_images(tmp_path):
+    """The add-on's Cycles frames go through simulate.write_capture: the same effects apply."""
+    maps = _matte(np.full((H, W, 3), 0.5))
+    lights = simulate.rig_lights(rig.Rig(rings=[rig.Ring(count=6, incidence_deg=50, radius_m=0.05)], width=W,
+                                         height=H, pixel_pitch_m=1e-4, values="radiance"))
+    images = [np.ones((H, W, 3), np.float32)] * len(lights)
+    simulate.write_capture(tmp_path / "c", maps, lights, {"type": "orthographic"}, "radiance", images,
+                           dtype="float", photography=simulate.Photography(vignetting=0.5))
+    image = formats.read_image(tmp_path / "c" / "orbit_000.exr", (("R", "G", "B"),))
+    r2 = ((0.5 - W / 2) ** 2 + (0.5 - H / 2) ** 2) / ((W / 2) ** 2 + (H / 2) ** 2)
+    np.testing.assert_allclose(image[0, 0], 1 - 0.5 * r2, rtol=1e-6)

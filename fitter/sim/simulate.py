@@ -192,11 +192,13 @@ def _relief_truth(maps, surface, extra):
 
 
 def write_capture(folder, maps, lights, camera, values, images, noise=None, progress=null_progress,
-                  dtype="half", extra=None, inputs=(), force=False, surface=None):
+                  dtype="half", extra=None, inputs=(), force=False, surface=None, photography=None):
     """Apply the noise model to clean ``images`` (one (H, W, 3) per light) and write them, capture.json
     and the truth maps (``truth/``) to ``folder``, atomically. Used by the NumPy simulator and by
     the add-on's Cycles renders alike, so both get the same noise. ``surface``: the relief.Relief
-    the images were rendered with (``maps`` already scaled by it), recorded with truth's normal."""
+    the images were rendered with (``maps`` already scaled by it), recorded with truth's normal.
+    ``photography`` (camera.Photography): the camera and LED effects, as the NumPy simulator's
+    (the full scale is estimated without them)."""
     formats.check_output_folder(folder, inputs, force)
     maps, extra = _relief_truth(maps, surface, extra)
     noise = noise or Noise()
@@ -207,7 +209,7 @@ def write_capture(folder, maps, lights, camera, values, images, noise=None, prog
         full_scale = 1.25 * float(np.quantile(np.stack([im[::4, ::4] * led_factor[i].astype(np.float32)
                                                         for i, im in enumerate(images)]), 0.999)) or 1.0
     return _write(folder, maps, lights, camera, values, lambda index: images[index], noise, progress, dtype,
-                  extra, Photography(), full_scale, inputs, force)
+                  extra, photography or Photography(), full_scale, inputs, force)
 
 
 def _led_factor(noise, count, rng):

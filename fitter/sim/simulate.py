@@ -57,17 +57,23 @@ class Noise:
 
 
 def render_light(maps, light, camera, ior=None, coat_roughness=model.DEFAULT_COAT_ROUGHNESS,
-                 coat_weight=model.DEFAULT_COAT_WEIGHT, values="radiance", rows=None, surface=None):
+                 coat_weight=model.DEFAULT_COAT_WEIGHT, values="radiance", rows=None, surface=None, frames=None):
     """The clean image (rows, width, 3) of ``maps`` under one light (a formats.Light).
 
     ``surface`` (:class:`fitter.sim.relief.Relief`): shade with the height map's normals and/or
-    cast its shadows; None: the flat sample of docs/spec.md section 1."""
+    cast its shadows; None: the flat sample of docs/spec.md section 1. ``frames``: a dict that
+    keeps each band's shading frames for the next light (the same for every light)."""
     rows = rows or (0, maps.height)
     positions = formats.pixel_positions(maps.width, maps.height, maps.pixel_pitch_m, *rows)
     sl = slice(*rows)
     normals = None
     if surface is not None and surface.normals:
-        normals = relief.surface_normals(maps, *rows)
+        normals = frames.get(rows) if frames is not None else None
+        if normals is None:
+            n = relief.surface_normals(maps, *rows)
+            normals = (*relief.shading_frames(n), n)
+            if frames is not None:
+                frames[rows] = normals
         if "height" in maps.extra:
             positions[..., 2] = maps.extra["height"][sl]
     incident = geometry.light_directions(light, positions)
@@ -81,14 +87,15 @@ def render_light(maps, light, camera, ior=None, coat_roughness=model.DEFAULT_COA
 def _render(arrays, positions, light, camera, ior, coat_roughness=model.DEFAULT_COAT_ROUGHNESS,
             coat_weight=model.DEFAULT_COAT_WEIGHT, values="radiance", normals=None, incident=None):
     """docs/spec.md section 2 at pixel ``positions`` (..., 3) with map ``arrays`` (name -> (..., c)),
-    in the shading frames of unit ``normals`` (..., 3) if given (:mod:`fitter.sim.relief`).
-    ``incident``: geometry.light_directions(light, positions), if the caller has it."""
+    in the shading frames of unit ``normals`` (..., 3) if given (:mod:`fitter.sim.relief`), or of
+    the frames (T, B, N) ``normals`` holds. ``incident``: geometry.light_directions(light, positions),
+    if the caller has it."""
     wo = geometry.view_directions(camera, positions)
     wi, irradiance = incident if incident is not None else geometry.light_directions(light, positions)
     if normals is not None:
-        t, b = relief.shading_frames(normals)
+        t, b, n = normals if isinstance(normals, tuple) else (*relief.shading_frames(normals), normals)
         irradiance = irradiance / wi[..., 2:3]          # lights are above the plane: wi_z > 0
-        wi, wo = relief.to_frame(wi, t, b, normals), relief.to_frame(wo, t, b, normals)
+        wi, wo = relief.to_frame(wi, t, b, n), relief.to_frame(wo, t, b, n)
         irradiance = irradiance * np.maximum(wi[..., 2:3], 0.0)
     brdf = model.wood_brdf(wi.astype(np.float32), wo.astype(np.float32), arrays["diffuse"],
                            arrays["fiber_color"], arrays["fiber_direction"], arrays["highlight_width"],
@@ -98,12 +105,17 @@ def _render(arrays, positions, light, camera, ior, coat_roughness=model.DEFAULT_
     return (brdf * irradiance).astype(np.float32)
 
 
-def _render_banded(maps, light, camera, values, band_rows=256, surface=None):
+# Shading frames are kept from light to light up to this many pixels (36 bytes each).
+FRAME_CACHE_PIXELS = 1 << 22
+
+
+def _render_banded(maps, light, camera, values, band_rows=256, surface=None, frames=None):
     """render_light in row bands (bounded temporaries), into one (H, W, 3) float32 image."""
     image = np.empty((maps.height, maps.width, 3), np.float32)
     for row in range(0, maps.height, band_rows):
         end = min(maps.height, row + band_rows)
-        image[row:end] = render_light(maps, light, camera, values=values, rows=(row, end), surface=surface)
+        image[row:end] = render_light(maps, light, camera, values=values, rows=(row, end), surface=surface,
+                                      frames=frames)
     return image
 
 
@@ -173,7 +185,9 @@ def simulate_lights(maps, lights, camera, values="radiance", noise=None, folder=
                 coarse[i] *= beam
         full_scale = 1.25 * float(np.quantile(coarse, 0.999)) or 1.0
         del coarse
-    render = lambda index: _render_banded(maps, lights[index], camera, values, surface=surface)  # noqa: E731
+    frames = {} if maps.width * maps.height <= FRAME_CACHE_PIXELS else None
+    render = lambda index: _render_banded(maps, lights[index], camera, values, surface=surface,  # noqa: E731
+                                          frames=frames)
     maps, extra = _relief_truth(maps, surface, extra)
     return _write(folder, maps, lights, camera, values, render, noise, progress, dtype, extra, photography,
                   full_scale, inputs, force)

@@ -5,7 +5,7 @@ the same samples without them: the baseline of issue 17.
         [-o out/relief_baseline.json]
 
 Each preset is simulated (NumPy, 100 LEDs at 60 degrees, seed 0) flat, with --relief, with
---relief --shadows, and with both at --relief-scale 4; each capture is fitted with the default
+--relief --shadows, and with --relief and with both at --relief-scale 4; each capture is fitted with the default
 method (thesis + Levenberg-Marquardt) and scored against its truth (lab.evaluate.score) over two
 regions: every pixel with a fiber highlight, and the pixels whose normal is tilted by more than
 2 degrees ("tilted"). The share of pixels the fit calls diffuse (fit_case 0) and the median
@@ -34,6 +34,7 @@ CONDITIONS = {   # name: relief.Relief or None
     "flat": None,
     "relief": relief.Relief(),
     "relief + shadows": relief.Relief(shadows=True),
+    "relief x4": relief.Relief(scale=4.0),
     "relief x4 + shadows": relief.Relief(shadows=True, scale=4.0),
 }
 

@@ -6,7 +6,8 @@ shadows (issue 16, section 3: <= 10 s at 512^2 x 100 LEDs on 2 cores; bounded me
 
 Each run is a child process (its own peak RSS, VmHWM): synthesize the oak preset at 50 um, then
 simulate it (2% noise, half EXRs) into a temporary folder; the time of the simulation alone is
-reported, with the load average of the machine before and after (it may be shared). --big runs the
+reported (wall, and CPU seconds of all its threads), with the load average of the machine before and
+after (it may be shared: then the CPU seconds are the steadier figure). --big runs the
 same with relief and shadows at that size with --big-leds LEDs (peak memory does not depend on the LED count: one image at
 a time) and reports seconds per LED.
 """
@@ -32,11 +33,11 @@ def hwm():
             return int(line.split()[1]) / 1024
 synth_mb = hwm()
 with tempfile.TemporaryDirectory(dir={tmp!r}) as work:
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.process_time()
     simulate.simulate(maps, rig.Rig(rings=[rig.Ring(count=leds)], width=size, height=size, pixel_pitch_m=5e-5),
                       simulate.Noise(relative=0.02), work + "/c", surface=surface)
-    seconds = time.perf_counter() - start
-print(json.dumps({{"size": size, "leds": leds, "mode": mode, "simulate_s": round(seconds, 2),
+    seconds, cpu = time.perf_counter() - start, time.process_time() - cpu
+print(json.dumps({{"size": size, "leds": leds, "mode": mode, "simulate_s": round(seconds, 2), "cpu_s": round(cpu, 2),
                   "s_per_led": round(seconds / leds, 3), "peak_rss_mb": round(hwm()),
                   "peak_rss_after_synth_mb": round(synth_mb)}}))
 """
@@ -57,11 +58,12 @@ def main():
     parser.add_argument("--size", type=int, default=512)
     parser.add_argument("--leds", type=int, default=100)
     parser.add_argument("--big", type=int, default=4096, help="0: skip the big run")
+    parser.add_argument("--modes", default="flat,relief,shadows", help="which runs at --size")
     parser.add_argument("--big-leds", type=int, default=6)
     parser.add_argument("--tmp", default="/tmp", help="where the captures are written (and deleted)")
     parser.add_argument("-o", "--output", default=str(ROOT / "out" / "simulate_speed.json"))
     args = parser.parse_args()
-    rows = [child(args.size, args.leds, mode, args.tmp) for mode in ("flat", "relief", "shadows")]
+    rows = [child(args.size, args.leds, mode, args.tmp) for mode in args.modes.split(",")]
     if args.big:
         rows.append(child(args.big, args.big_leds, "shadows", args.tmp))     # the most memory: normals, shadows
     Path(args.output).parent.mkdir(parents=True, exist_ok=True)

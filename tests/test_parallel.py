@@ -129,7 +129,7 @@ def test_fill_block_sums_do_not_depend_on_band_order_or_size():
             seen = observed[cell]
             uu = u[cell].astype(np.float64)[seen]
             expected = [(uu[:, i] * uu[:, j]).sum() for i, j in matte._PAIRS]
-            expected += [np.log(width_map[cell].astype(np.float64)[seen]).sum(), seen.sum()]
+            expected += [np.log(width_map[cell].astype(np.float64)[seen]).sum(), seen.sum(), seen.size]
             np.testing.assert_allclose(blocks.sums[by, bx], expected, rtol=1e-6, atol=1e-9)   # (logs in float32)
 
 

@@ -5,15 +5,15 @@ model of docs/spec.md section 2.
 Modules in the order of a band's fit: ``options`` (the method's parameters), ``orbit`` (light and view
 geometry, the coat), ``rings`` (rings and their DFTs), ``symmetry`` (fiber azimuth), ``irls`` (elevation
 and width), ``colours`` (k_d, k_f), ``lobe`` (the fiber lobe and its gradient), ``refine`` (LM),
-``tail`` (steep fibers: the elevation x width search and pooled axes), ``band`` (one band, all of the
+``tail`` (steep fibers: the elevation x width search and pooled axes), ``select`` (is a lobe there: BIC), ``band`` (one band, all of the
 above), ``matte`` (the fill of matte pixels). Shapes in docstrings: ``P`` pixels, ``n`` lights.
 Everything public is re-exported here; the modules import each other directly, never this package.
 """
 from __future__ import annotations
 
 from .options import (
-    FIT_DIFFUSE, FIT_ONE_LOBE, FIT_TWO_LOBES, FIT_CASE_NAMES, BETA_RANGE, ELEVATION_LIMIT, FitOptions,
-    thesis_options
+    FIT_DIFFUSE, FIT_ONE_LOBE, FIT_TWO_LOBES, FIT_CASE_NAMES, BETA_RANGE, ELEVATION_LIMIT, NO_FIBER_AXIS,
+    NO_FIBER_WIDTH, FitOptions, thesis_options
 )
 from .orbit import (
     OrbitGeometry, take_pixels, band_geometry, geometry_at, SMOOTH_TOLERANCE, smooth_stride, ColumnGrid,
@@ -39,6 +39,9 @@ from .refine import (
 )
 from .tail import (
     tail_search, pool_axes
+)
+from .select import (
+    diffuse_fit, delta_bic, select_lobe
 )
 from .band import (
     BandResult, fit_band, classify, band_maps

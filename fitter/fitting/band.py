@@ -13,9 +13,11 @@ from .. import model
 from .colours import diffuse_moments, grey_signal, signal_energy, solve_colours
 from .irls import irls_gaussian, sorted_indices
 from .lobe import lobe_and_gradient
-from .options import BETA_RANGE, ELEVATION_LIMIT, FIT_DIFFUSE, FIT_ONE_LOBE, FIT_TWO_LOBES
+from .options import (BETA_RANGE, ELEVATION_LIMIT, FIT_DIFFUSE, FIT_ONE_LOBE, FIT_TWO_LOBES, NO_FIBER_AXIS,
+                      NO_FIBER_WIDTH)
 from .orbit import take_pixels
 from .refine import BandData, LobeFit, refine
+from .select import select_lobe
 from .symmetry import symmetry_axis
 from .tail import pool_axes, tail_search
 
@@ -31,6 +33,7 @@ class BandResult:
     fit_error: np.ndarray
     irls_steps: np.ndarray
     refine_steps: np.ndarray
+    lobe_rejected: np.ndarray = None     # (P,) bool: a lobe was fitted but is not significant (select.py)
 
 
 def fit_band(signal, geom, ior, rings, options, width=None):
@@ -111,9 +114,15 @@ def fit_band(signal, geom, ior, rings, options, width=None):
         refine_steps, lobe, psi_h = fitted.steps, fitted.lobe, fitted.psi_h
         fiber_basis = None
     fiber_basis = t_io * lobe if fiber_basis is None else fiber_basis
+    rejected = np.zeros(signal.shape[0], bool)
+    if options.select_lobe:
+        had_lobe = k_f.max(-1) > 0
+        k_d, k_f, rss, significant = select_lobe(k_d, k_f, rss, energy, moments, 3 * signal.shape[1],
+                                                 options.selection_penalty)
+        rejected = had_lobe & ~significant
     fit_case, fit_error = classify(grey, k_f, fiber_basis, psi_h, rss)
     return BandResult(k_d, k_f, params[:, 0], params[:, 1], params[:, 2], fit_case, fit_error, best["steps"],
-                      refine_steps)
+                      refine_steps, rejected)
 
 
 def classify(grey, k_f, fiber_basis, psi_h, rss):
@@ -136,7 +145,7 @@ def _fit_masked(signal, geom, ior, rings, options, mask, width=None):
     result = BandResult(np.zeros((pixels, 3), np.float32), np.zeros((pixels, 3), np.float32),
                         np.zeros(pixels), np.zeros(pixels), np.full(pixels, math.log(0.2)),
                         np.full(pixels, FIT_DIFFUSE, np.int32), np.zeros(pixels, np.float32),
-                        np.zeros(pixels, np.int32), np.zeros(pixels, np.int32))
+                        np.zeros(pixels, np.int32), np.zeros(pixels, np.int32), np.zeros(pixels, bool))
     if mask.any():
         sub = fit_band(take_pixels(signal, mask), geom.subset(mask), ior, rings, options)
         for field in dataclasses.fields(BandResult):
@@ -146,11 +155,17 @@ def _fit_masked(signal, geom, ior, rings, options, mask, width=None):
 
 def band_maps(band, shape):
     """A :class:`BandResult` as the maps of docs/spec.md section 4, each reshaped to ``shape`` (rows,
-    width): name -> float32 array (fiber_direction the canonical axis, highlight_width beta)."""
+    width): name -> float32 array (fiber_direction the canonical axis, highlight_width beta).
+    Diffuse pixels (fit_case 0) get the "none" axis and width (NO_FIBER_AXIS, NO_FIBER_WIDTH): the
+    matte fill (fitting.matte) replaces them where fibrous neighbours are near enough."""
     axis = model.canonical_axis(model.fiber_axis(band.azimuth, band.elevation))
+    width = np.exp(band.log_beta)
+    none = band.fit_case == FIT_DIFFUSE
+    axis = np.where(none[:, None], np.asarray(NO_FIBER_AXIS), axis)
+    width = np.where(none, NO_FIBER_WIDTH, width)
     return {"diffuse": band.diffuse.reshape(shape + (3,)),
             "fiber_color": band.fiber_color.reshape(shape + (3,)),
             "fiber_direction": axis.reshape(shape + (3,)).astype(np.float32),
-            "highlight_width": np.exp(band.log_beta).reshape(shape).astype(np.float32),
+            "highlight_width": width.reshape(shape).astype(np.float32),
             "fit_case": band.fit_case.reshape(shape).astype(np.float32),
             "fit_error": band.fit_error.reshape(shape)}

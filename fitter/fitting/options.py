@@ -23,6 +23,12 @@ BETA_RANGE = (0.01, 0.6)
 ELEVATION_LIMIT = math.radians(80.0)
 
 
+# The maps' "none" value of a pixel with no fiber (docs/spec.md section 4): the normal itself as the
+# axis (never a fitted axis: fits stay within ELEVATION_LIMIT of the plane) and a placeholder width.
+NO_FIBER_AXIS = (0.0, 0.0, 1.0)
+NO_FIBER_WIDTH = 0.2
+
+
 @dataclasses.dataclass
 class FitOptions:
     refine_iterations: int = 8        # 0 = the thesis method alone (--fast)
@@ -42,6 +48,11 @@ class FitOptions:
     pool_gate_deg: float = 6.0        # ... of the neighbours within this angle of the pixel's axis
     pool_tolerance: float = 2.0       # ... kept where the residual grows by under this many noise spreads
     fill_matte: bool = True           # give matte pixels the axis and width of their fibrous neighbours
+    fill_share: float = 0.2           # ... where they make at least this share of the nearest window (matte.py)
+    # Model selection (issue 17, fitting/select.py): a lobe is kept only where the BIC says it is
+    # significant; selection_penalty scales the BIC's charge for the lobe's six extra unknowns.
+    select_lobe: bool = True
+    selection_penalty: float = 1.0
     subtract_coat: bool = True        # remove the (tiny) GGX coat before fitting
     coat_roughness: float = model.DEFAULT_COAT_ROUGHNESS
     coat_weight: float = model.DEFAULT_COAT_WEIGHT

@@ -82,7 +82,7 @@ def fit_rows(capture, row_begin, row_end, options=None, progress=null_progress, 
     keep = sink is None
     sink = sinks.MemorySink(height, width, row_begin) if keep else sink
     steps = {"pixels": 0, "irls_steps_sum": 0.0, "refine_steps_sum": 0.0,   # running sums, not per pixel
-             "fitted_pixels": 0, "no_signal_pixels": 0}
+             "fitted_pixels": 0, "no_signal_pixels": 0, "lobe_rejected_pixels": 0}
     stride = smooth_stride(capture)
 
     def fit_one(stack, mask, band_begin, band_end):
@@ -114,6 +114,7 @@ def fit_rows(capture, row_begin, row_end, options=None, progress=null_progress, 
         steps["refine_steps_sum"] += float(band.refine_steps.sum())
         steps["fitted_pixels"] += fitted
         steps["no_signal_pixels"] += dark_count
+        steps["lobe_rejected_pixels"] += int(band.lobe_rejected.sum())
         timings["fit_s"] += seconds
         progress(band_end - row_begin, height, "fit")
 

@@ -102,9 +102,24 @@ def build_report(capture, stats, options, ring_count, report_stats):
         "refine_accepted_steps_mean": stats["refine_steps_sum"] / max(stats["pixels"], 1),
     }
     report.update(report_stats.report())
+    report["model_selection"] = model_selection_report(capture, stats, options)
     report.update(stats.get("report_extra", {}))
     report["warnings"] = report.get("warnings", []) + signal_warnings(capture, stats)
     return report
+
+
+def model_selection_report(capture, stats, options):
+    """report.json's ``model_selection``: how diffuse and fiber pixels were told apart (fitting/select.py)."""
+    n = len(capture.lights)
+    if not options.select_lobe:
+        return {"test": "none", "rule": "a pixel is diffuse where the fitted fiber highlight adds < 5%"}
+    samples = 3 * n
+    return {"test": "BIC", "samples_per_pixel": samples,
+            "rule": (f"the lobe is kept where N ln(rss_diffuse / rss_lobe) > {options.selection_penalty:g} * 6 ln N "
+                     f"(N = {samples} samples, 6 extra unknowns: threshold {options.selection_penalty * 6 * math.log(samples):.1f}); "
+                     "else the pixel is diffuse with k_f = 0 and no fiber axis"),
+            "lobe_rejected_pixels": int(stats.get("lobe_rejected_pixels", 0)),
+            "lobe_rejected_share": float(stats.get("lobe_rejected_pixels", 0) / max(stats.get("fitted_pixels", 0), 1))}
 
 
 def _write_report(folder, report):
@@ -119,13 +134,14 @@ def _write_report(folder, report):
 def empty_stats():
     """Fit statistics to add tiles' stats to (:func:`add_stats`)."""
     return {"timings": {"read_s": 0.0, "fit_s": 0.0}, "pixels": 0, "irls_steps_sum": 0.0,
-            "refine_steps_sum": 0.0, "saturated_samples": 0, "fitted_pixels": 0, "no_signal_pixels": 0}
+            "refine_steps_sum": 0.0, "saturated_samples": 0, "fitted_pixels": 0, "no_signal_pixels": 0,
+            "lobe_rejected_pixels": 0}
 
 
 def add_stats(total, part):
     """Add one tile's fit_rows stats; timings add up to CPU seconds over workers, not wall time."""
     for key in ("pixels", "irls_steps_sum", "refine_steps_sum", "saturated_samples", "fitted_pixels",
-                "no_signal_pixels"):
+                "no_signal_pixels", "lobe_rejected_pixels"):
         total[key] += part.get(key, 0)
     for key, value in part["timings"].items():
         total["timings"][key] = total["timings"].get(key, 0.0) + value
@@ -139,7 +155,7 @@ def collect(capture, maps_dir, keep_maps, options, ring_count, run, force=False)
         sink = MemorySink(capture.height, capture.width)
         return sink.finish(capture, run(sink), options, ring_count, maps_dir, force)
     with formats.atomic_folder(maps_dir, capture.input_paths(), force) as staging:
-        sink = StreamSink(staging, capture.height, capture.width, options.fill_matte)
+        sink = StreamSink(staging, capture.height, capture.width, options.fill_matte, options.fill_share)
         try:
             stats = run(sink)
         except BaseException:
@@ -166,7 +182,8 @@ class MemorySink:
         report_stats.add(0, out)
         report = build_report(capture, stats, options, ring_count, report_stats)
         if options.fill_matte:
-            fill_unobserved(out["fiber_direction"], out["highlight_width"], out["fit_case"] != FIT_DIFFUSE)
+            fill_unobserved(out["fiber_direction"], out["highlight_width"], out["fit_case"] != FIT_DIFFUSE,
+                            share=options.fill_share)
         maps = formats.WoodMaps(out["diffuse"], out["fiber_color"], out["fiber_direction"], out["highlight_width"],
                                 capture.pixel_pitch_m, capture.ior,
                                 extra={"fit_case": out["fit_case"], "fit_error": out["fit_error"]},
@@ -183,13 +200,13 @@ class StreamSink:
     """Bands written to raw per-map files in ``staging`` (a folder from formats.atomic_folder),
     in any order; :meth:`finish` turns them into the maps folder band by band."""
 
-    def __init__(self, staging, height, width, fill=True):
+    def __init__(self, staging, height, width, fill=True, share=0.0):
         self.staging, self.height, self.width = staging, height, width
         self.raw = staging / ".raw"
         self.raw.mkdir()
         self.files = {name: os.open(self.raw / name, os.O_RDWR | os.O_CREAT, 0o600) for name in CHANNELS}
         self.report_stats = ReportStats(height, width)
-        self.blocks = BlockSums(height, width) if fill else None
+        self.blocks = BlockSums(height, width, share=share) if fill else None
 
     def _row_bytes(self, name):
         return self.width * CHANNELS[name] * 4

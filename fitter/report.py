@@ -8,6 +8,7 @@ report in ``lab/bench_report.py``.
 from __future__ import annotations
 
 import html
+import json
 from pathlib import Path
 
 import numpy as np
@@ -146,6 +147,30 @@ def maps_report(maps_dir, out_dir, capture_dir=None, worst=6, log=lambda text: N
     return target / "index.html"
 
 
+def _decisions(maps_dir):
+    """How the fit told diffuse from fibrous pixels and which samples it dropped (report.json's
+    ``model_selection`` and ``robust``, issue 17), as paragraphs; none without a report."""
+    path = Path(maps_dir) / "report.json"
+    try:
+        report = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return []
+    out = []
+    selection = report.get("model_selection")
+    if selection:
+        share = selection.get("lobe_rejected_share")
+        out.append(f"<p>Model selection: {html.escape(selection.get('test', ''))}: "
+                   f"{html.escape(selection.get('rule', ''))}"
+                   + (f"; lobes rejected in {100 * share:.1f}% of the pixels" if share is not None else "") + ".</p>")
+    robust = report.get("robust")
+    if robust and robust.get("weights") != "none":
+        out.append(f"<p>Weights: {html.escape(robust['weights'])}; noise {html.escape(robust['noise_model'])} "
+                   f"(mean relative {robust['noise_relative_mean']:.4f}); {100 * robust['dropped_share']:.2f}% of the "
+                   f"samples dropped, in {100 * robust['pixels_with_dropped_share']:.1f}% of the pixels "
+                   f"(map <code>dropped_samples</code>).</p>")
+    return out
+
+
 def _maps_page(maps, maps_dir, out_dir, capture_path, worst, plt):
     sections = [f"<p>Maps <code>{html.escape(str(maps_dir))}</code>: {maps.width} x {maps.height}, pitch "
                 f"{maps.pixel_pitch_m * 1e6:.2f} um, ior {maps.ior}.</p>"]
@@ -161,6 +186,9 @@ def _maps_page(maps, maps_dir, out_dir, capture_path, worst, plt):
         panels.append(("fit error (0-p99)", preview.false_colour(fit_error, 0.0, float(np.quantile(fit_error, 0.99)) or 1.0)))
     if fit_case is not None:
         panels.append(("fit case: diffuse / one / two lobes", preview.false_colour(fit_case, 0.0, 2.0)))
+    dropped = maps.extra.get("dropped_samples")
+    if dropped is not None:
+        panels.append(("dropped samples (0-p99)", preview.false_colour(dropped, 0.0, float(np.quantile(dropped, 0.99)) or 1.0)))
     fig, axes = plt.subplots(1, len(panels), figsize=(2.6 * len(panels), 2.8))
     for ax, (title, image) in zip(np.atleast_1d(axes), panels):
         ax.imshow(image, interpolation="nearest")
@@ -190,7 +218,10 @@ def _maps_page(maps, maps_dir, out_dir, capture_path, worst, plt):
         rows.append(["fit error", _pct(float(np.median(fit_error))), _pct(float(np.percentile(fit_error, 95)))])
     if fit_case is not None:
         rows += [[f"fit case {name}", _pct(float(np.mean(fit_case == code)), 1), ""] for code, name in fitting.FIT_CASE_NAMES.items()]
+    if dropped is not None:
+        rows.append(["dropped samples per pixel (robust weights)", f"{np.median(dropped):.0f}", f"{np.percentile(dropped, 95):.0f}"])
     sections.append(_table(["", "median", "p95"], rows))
+    sections += _decisions(maps_dir)
 
     if fit_error is None:
         sections.append("<p>No fit_error map in this maps folder: no worst pixels.</p>")

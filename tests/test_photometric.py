@@ -2,8 +2,9 @@
 normals, on small synthetic captures (tests/photometric_support.py)."""
 import numpy as np
 
-from fitter import fitting, pipeline
-from fitter.fitting import select
+from lab import evaluate
+from fitter import fitting
+from fitter.fitting import select, weights
 import photometric_support as ps
 from helpers import run_fit, simulate_capture
 from fitter.sim import synth
@@ -61,3 +62,50 @@ def test_bic_of_a_clear_lobe_and_of_noise():
     rss_l = np.array([0.5, 0.95])
     bic = select.delta_bic(rss_d, rss_l, 300, np.array([100.0, 100.0]))
     assert bic[0] > 0 > bic[1]
+
+
+def shadowed_oak(folder, size=40, shadow_deg=60.0, spikes=0.03, seed=1):
+    """Oak under one ring with, in every pixel, a cast shadow over ``shadow_deg`` of the ring's
+    azimuths (values x 0.05, at a random azimuth per pixel) and ``spikes`` of the samples x 4
+    (saturated or specular outliers). Returns the truth and the injected outlier mask (H, W, n)."""
+    truth = synth.synthesize(synth.NOISE_PRESETS["oak"], 0, size, size, 1e-5)
+    directions = ps.ring_directions((60.0,))
+    images = ps.render(truth, directions)
+    rng = np.random.default_rng(seed)
+    azimuth = np.degrees(np.arctan2(directions[:, 1], directions[:, 0])) % 360
+    start = rng.uniform(0, 360, (size, size))
+    shadow = ((azimuth[None, None, :] - start[..., None]) % 360) < shadow_deg
+    spike = rng.random(shadow.shape) < spikes
+    images = images * np.where(shadow, 0.05, 1.0)[..., None] * np.where(spike, 4.0, 1.0)[..., None]
+    ps.write(folder, truth, directions, images, noise=0.02)
+    return truth, shadow | spike
+
+
+def test_robust_weights_recover_the_truth_under_shadows_and_outliers(tmp_path):
+    """17% of each pixel's samples in a cast shadow and 3% saturated: with the robust weights the
+    fit recovers oak (colours within 2%, axis within 0.3 deg median, >= 80% of pixels re-rendered
+    within 5%), the dropped samples are counted in the maps and the report; without them it
+    does not (colours off by > 5%)."""
+    truth, outliers = shadowed_oak(tmp_path / "cap")
+    fibrous = truth.fiber_color.mean(-1) > 0
+    maps, report = run_fit(tmp_path / "cap")
+    s = evaluate.score(maps, truth)
+    assert s["diffuse_rel_median"] < 0.02 and s["fiber_color_rel_median"] < 0.02, s
+    assert s["fiber_deg_median"] < 0.3 and s["rerender_under_5pct"] >= 0.8, s
+    dropped = maps.extra["dropped_samples"]
+    injected = outliers.sum(-1)
+    assert np.median(np.abs(dropped - injected)[fibrous]) <= 3
+    assert abs(report["robust"]["dropped_share"] - outliers.mean()) < 0.05
+    plain, _ = run_fit(tmp_path / "cap", robust_iterations=0)
+    p = evaluate.score(plain, truth)
+    assert p["diffuse_rel_median"] > 0.05 and p["rerender_under_5pct"] < 0.5, p
+
+
+def test_noise_model_is_estimated_from_residuals():
+    """weights.noise_model finds a relative and a read term from residuals drawn with them."""
+    rng = np.random.default_rng(0)
+    m = rng.uniform(0.05, 1.0, (400, 300))
+    c = np.broadcast_to(np.cos(np.radians(rng.uniform(0, 87, 300))), m.shape)
+    sigma = np.sqrt(0.02 ** 2 * m ** 2 + 0.005 ** 2 / c ** 2)
+    a, b = weights.noise_model(sigma * rng.standard_normal(m.shape), m, c)
+    assert abs(np.median(np.sqrt(a)) - 0.02) < 0.002 and abs(np.median(np.sqrt(b)) - 0.005) < 0.0007

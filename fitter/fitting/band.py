@@ -17,7 +17,9 @@ from .options import (BETA_RANGE, ELEVATION_LIMIT, FIT_DIFFUSE, FIT_ONE_LOBE, FI
                       NO_FIBER_WIDTH)
 from .orbit import take_pixels
 from .refine import BandData, LobeFit, refine
+from .robust import robust_refit
 from .select import select_lobe
+from .weights import shadowed_samples
 from .symmetry import symmetry_axis
 from .tail import pool_axes, tail_search
 
@@ -34,6 +36,8 @@ class BandResult:
     irls_steps: np.ndarray
     refine_steps: np.ndarray
     lobe_rejected: np.ndarray = None     # (P,) bool: a lobe was fitted but is not significant (select.py)
+    dropped: np.ndarray = None           # (P,) int32: samples of zero robust weight (robust.py)
+    noise: np.ndarray = None             # (P, 2) float32: the pixel's noise model (sqrt a, sqrt b) (weights.py)
 
 
 def fit_band(signal, geom, ior, rings, options, width=None):
@@ -43,6 +47,16 @@ def fit_band(signal, geom, ior, rings, options, width=None):
     t_io = geom.transmittance(ior).astype(np.float32, copy=False)    # (P or 1, n)
     diffuse_basis = t_io * np.float32(1.0 / np.pi)
     grey = grey_signal(signal)
+    plain = None
+    if options.robust_iterations > 0:
+        # Issue 17: cast shadows left out of the starts (zero weight; their grey at the diffuse level).
+        shadow = shadowed_samples(grey, diffuse_basis, options.shadow_ratio)
+        if shadow.any():
+            plain = BandData(signal, signal_energy(signal), s_in, s_out, t_io, diffuse_basis)
+            lit = (~shadow).astype(np.float32)
+            level = np.percentile(grey / np.maximum(diffuse_basis, 1e-30), 50, axis=-1, keepdims=True)
+            grey = np.where(shadow, level * diffuse_basis, grey).astype(np.float32)
+            signal, t_io, diffuse_basis = signal * lit[..., None], t_io * lit, diffuse_basis * lit
     energy = signal_energy(signal)
     moments = diffuse_moments(signal, diffuse_basis)          # shared by every start's colour fit
 
@@ -114,6 +128,26 @@ def fit_band(signal, geom, ior, rings, options, width=None):
         refine_steps, lobe, psi_h = fitted.steps, fitted.lobe, fitted.psi_h
         fiber_basis = None
     fiber_basis = t_io * lobe if fiber_basis is None else fiber_basis
+    dropped = np.zeros(signal.shape[0], np.int32)
+    noise = np.zeros((signal.shape[0], 2), np.float32)
+    if options.robust_iterations > 0:
+        # Issue 17: reweighted refits (expected noise, outliers down-weighted); the test and the fit
+        # error below then see the weighted residuals (fitting/robust.py).
+        if plain is not None:                               # the shadows' weights from here on: the residuals'
+            signal, energy, t_io, diffuse_basis = plain.signal, plain.energy, plain.t_io, plain.diffuse_basis
+            grey = grey_signal(signal)
+        robust = robust_refit(BandData(signal, energy, s_in, s_out, t_io, diffuse_basis),
+                              LobeFit(params, k_d, k_f, rss, lobe, psi_h, refine_steps), ior, options)
+        fitted = robust.fit
+        params, k_d, k_f, rss = fitted.params, fitted.k_d, fitted.k_f, fitted.rss
+        refine_steps, lobe, psi_h = fitted.steps, fitted.lobe, fitted.psi_h
+        fiber_basis = t_io * lobe
+        test = robust.test_data
+        energy = test.energy
+        moments = diffuse_moments(test.signal, test.diffuse_basis)
+        k_d, k_f, rss = solve_colours(test.signal, test.diffuse_basis, test.t_io * lobe, energy, moments=moments)
+        dropped = (robust.robust == 0).sum(-1).astype(np.int32)
+        noise[:] = np.sqrt(np.concatenate(robust.noise, -1))
     rejected = np.zeros(signal.shape[0], bool)
     if options.select_lobe:
         had_lobe = k_f.max(-1) > 0
@@ -122,7 +156,7 @@ def fit_band(signal, geom, ior, rings, options, width=None):
         rejected = had_lobe & ~significant
     fit_case, fit_error = classify(grey, k_f, fiber_basis, psi_h, rss)
     return BandResult(k_d, k_f, params[:, 0], params[:, 1], params[:, 2], fit_case, fit_error, best["steps"],
-                      refine_steps, rejected)
+                      refine_steps, rejected, dropped, noise)
 
 
 def classify(grey, k_f, fiber_basis, psi_h, rss):
@@ -145,7 +179,8 @@ def _fit_masked(signal, geom, ior, rings, options, mask, width=None):
     result = BandResult(np.zeros((pixels, 3), np.float32), np.zeros((pixels, 3), np.float32),
                         np.zeros(pixels), np.zeros(pixels), np.full(pixels, math.log(0.2)),
                         np.full(pixels, FIT_DIFFUSE, np.int32), np.zeros(pixels, np.float32),
-                        np.zeros(pixels, np.int32), np.zeros(pixels, np.int32), np.zeros(pixels, bool))
+                        np.zeros(pixels, np.int32), np.zeros(pixels, np.int32), np.zeros(pixels, bool),
+                        np.zeros(pixels, np.int32), np.zeros((pixels, 2), np.float32))
     if mask.any():
         sub = fit_band(take_pixels(signal, mask), geom.subset(mask), ior, rings, options)
         for field in dataclasses.fields(BandResult):
@@ -168,4 +203,5 @@ def band_maps(band, shape):
             "fiber_direction": axis.reshape(shape + (3,)).astype(np.float32),
             "highlight_width": width.reshape(shape).astype(np.float32),
             "fit_case": band.fit_case.reshape(shape).astype(np.float32),
+            "dropped_samples": band.dropped.reshape(shape).astype(np.float32),
             "fit_error": band.fit_error.reshape(shape)}

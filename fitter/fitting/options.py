@@ -53,6 +53,11 @@ class FitOptions:
     # significant; selection_penalty scales the BIC's charge for the lobe's six extra unknowns.
     select_lobe: bool = True
     selection_penalty: float = 1.0
+    # Robust weights (issue 17, fitting/weights.py, fitting/robust.py): this many reweighted refits;
+    # noise_weights: each sample also by its expected noise (estimated from the band's residuals).
+    robust_iterations: int = 3
+    noise_weights: bool = True
+    shadow_ratio: float = 0.5         # samples under this share of the pixel's diffuse level: cast shadows
     subtract_coat: bool = True        # remove the (tiny) GGX coat before fitting
     coat_roughness: float = model.DEFAULT_COAT_ROUGHNESS
     coat_weight: float = model.DEFAULT_COAT_WEIGHT

@@ -26,10 +26,11 @@ from ..fitting.options import FIT_CASE_NAMES as CASE_NAMES, FIT_DIFFUSE
 from ..fitting.matte import BlockSums, fill_unobserved
 
 
-CHANNELS = {"diffuse": 3, "fiber_color": 3, "fiber_direction": 3, "highlight_width": 1, "fit_case": 1, "fit_error": 1}
+CHANNELS = {"diffuse": 3, "fiber_color": 3, "fiber_direction": 3, "highlight_width": 1, "fit_case": 1, "fit_error": 1,
+            "dropped_samples": 1}
 
 
-EXTRA = (("fit_case", 1), ("fit_error", 1))
+EXTRA = (("fit_case", 1), ("fit_error", 1), ("dropped_samples", 1))
 
 
 SAMPLE_PIXELS = 1 << 18
@@ -103,6 +104,7 @@ def build_report(capture, stats, options, ring_count, report_stats):
     }
     report.update(report_stats.report())
     report["model_selection"] = model_selection_report(capture, stats, options)
+    report["robust"] = robust_report(capture, stats, options)
     report.update(stats.get("report_extra", {}))
     report["warnings"] = report.get("warnings", []) + signal_warnings(capture, stats)
     return report
@@ -122,6 +124,23 @@ def model_selection_report(capture, stats, options):
             "lobe_rejected_share": float(stats.get("lobe_rejected_pixels", 0) / max(stats.get("fitted_pixels", 0), 1))}
 
 
+def robust_report(capture, stats, options):
+    """report.json's ``robust``: the weights, the noise estimated from the data and what was dropped."""
+    if options.robust_iterations <= 0:
+        return {"weights": "none"}
+    fitted = max(stats.get("fitted_pixels", 0), 1)
+    return {"weights": ("Tukey biweight (c = 4.685) on residual / (expected noise x the pixel's robust spread)"
+                        + (", times 1 / expected noise variance" if options.noise_weights else "")),
+            "iterations": options.robust_iterations,
+            "noise_model": "sigma^2 = a m^2 + b / cos(theta_i)^2, a and b from each pixel's residuals",
+            "noise_relative_mean": stats.get("noise_relative_sum", 0.0) / fitted,
+            "noise_read_mean": stats.get("noise_read_sum", 0.0) / fitted,
+            "dropped_samples": int(stats.get("dropped_samples", 0)),
+            "dropped_share": float(stats.get("dropped_samples", 0) / (fitted * len(capture.lights))),
+            "pixels_with_dropped_share": float(stats.get("pixels_with_dropped", 0) / fitted),
+            "map": "dropped_samples"}
+
+
 def _write_report(folder, report):
     path = folder / "report.json"
     try:
@@ -135,13 +154,15 @@ def empty_stats():
     """Fit statistics to add tiles' stats to (:func:`add_stats`)."""
     return {"timings": {"read_s": 0.0, "fit_s": 0.0}, "pixels": 0, "irls_steps_sum": 0.0,
             "refine_steps_sum": 0.0, "saturated_samples": 0, "fitted_pixels": 0, "no_signal_pixels": 0,
-            "lobe_rejected_pixels": 0}
+            "lobe_rejected_pixels": 0, "dropped_samples": 0, "pixels_with_dropped": 0,
+            "noise_relative_sum": 0.0, "noise_read_sum": 0.0}
 
 
 def add_stats(total, part):
     """Add one tile's fit_rows stats; timings add up to CPU seconds over workers, not wall time."""
     for key in ("pixels", "irls_steps_sum", "refine_steps_sum", "saturated_samples", "fitted_pixels",
-                "no_signal_pixels", "lobe_rejected_pixels"):
+                "no_signal_pixels", "lobe_rejected_pixels", "dropped_samples", "pixels_with_dropped",
+                "noise_relative_sum", "noise_read_sum"):
         total[key] += part.get(key, 0)
     for key, value in part["timings"].items():
         total["timings"][key] = total["timings"].get(key, 0.0) + value
@@ -186,7 +207,8 @@ class MemorySink:
                             share=options.fill_share)
         maps = formats.WoodMaps(out["diffuse"], out["fiber_color"], out["fiber_direction"], out["highlight_width"],
                                 capture.pixel_pitch_m, capture.ior,
-                                extra={"fit_case": out["fit_case"], "fit_error": out["fit_error"]},
+                                extra={"fit_case": out["fit_case"], "fit_error": out["fit_error"],
+                                       "dropped_samples": out["dropped_samples"]},
                                 info={"fit_report": "report.json"})
         if maps_dir is not None:
             peak = report_stats.fiber_peak()     # as StreamSink does

@@ -5,6 +5,22 @@ from __future__ import annotations
 import numpy as np
 
 from fitter import model
+from fitter.fitting import normals as _normals
+
+
+def surface_normals(maps):
+    """Unit normals (H, W, 3) of a maps folder's ``normal`` map ((n + 1) / 2), or None (flat)."""
+    rgb = maps.extra.get("normal") if getattr(maps, "extra", None) else None
+    if rgb is None or np.all(np.asarray(rgb) == np.float32([0.5, 0.5, 1.0])):
+        return None
+    return _normals.decode(rgb)
+
+
+def sample_frame_axes(maps):
+    """The fiber axes (H, W, 3) of ``maps`` in the sample frame (they are stored in the shading
+    frame of the ``normal`` map, where there is one)."""
+    n = surface_normals(maps)
+    return maps.fiber_direction if n is None else _normals.to_sample_frame(maps.fiber_direction, n)
 
 
 def fiber_angle_deg(fitted, truth):
@@ -40,7 +56,14 @@ def _relative_rms(fitted, truth, wi, wo, chunk):
 
         def shade(maps):
             p = {name: flat(maps, name)[part][:, None] for name in names}
-            return model.wood_brdf(wi, wo, ior=maps.ior, **p) * wi[..., 2:3]
+            n = surface_normals(maps)
+            if n is None:
+                return model.wood_brdf(wi, wo, ior=maps.ior, **p) * wi[..., 2:3]
+            # In each pixel's shading frame (issue 17): lights and view taken into it, cosine n . wi.
+            n = n.reshape(-1, 3)[part][:, None]
+            wi_l = _normals.to_shading_frame(wi, n).astype(np.float32)
+            wo_l = _normals.to_shading_frame(np.broadcast_to(wo, wi.shape), n).astype(np.float32)
+            return model.wood_brdf(wi_l, wo_l, ior=maps.ior, **p) * np.maximum(wi_l[..., 2:3], 0.0)
 
         a, b = shade(fitted), shade(truth)
         out[part] = np.sqrt(np.sum((a - b) ** 2, axis=(1, 2)) / np.maximum(np.sum(b * b, axis=(1, 2)), 1e-30))
@@ -73,7 +96,7 @@ def score(fitted, truth, region=None, anyview=False):
     pixels within 5% and 15% from any view (:func:`anyview_rerender_error`)."""
     fiber = truth.fiber_color.mean(-1) > 0
     region = fiber if region is None else (region & fiber)
-    angle = fiber_angle_deg(fitted.fiber_direction, truth.fiber_direction)[region]
+    angle = fiber_angle_deg(sample_frame_axes(fitted), sample_frame_axes(truth))[region]
     rerender = rerender_error(fitted, truth)
     out = {
         "pixels": int(region.sum()),

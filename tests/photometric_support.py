@@ -6,6 +6,8 @@ import numpy as np
 from fitter import formats, geometry, model
 from fitter.sim import rig, simulate, synth
 
+COAT = model.DEFAULT_COAT_WEIGHT
+
 
 def isotropic_maps(size, seed=0, pitch=1e-5):
     """Lambertian + coat, no fibers (k_f = 0): the oak preset's diffuse colours."""
@@ -47,15 +49,17 @@ def render(maps, directions, normal=None):
     for k, d in enumerate(directions):
         wi = local(np.asarray(d, np.float64))
         f = model.wood_brdf(wi.astype(np.float32), wo.astype(np.float32), maps.diffuse, maps.fiber_color,
-                            maps.fiber_direction, maps.highlight_width, maps.ior)
+                            maps.fiber_direction, maps.highlight_width, maps.ior, coat_weight=COAT)
         out[:, :, k] = f * (np.maximum(wi[..., 2], 0.0) / d[2])[..., None]
     return out
 
 
 def write(folder, maps, directions, images, noise=0.02, seed=0):
-    """A 'brdf' capture of distant lights from images (H, W, n, 3)."""
-    lights = [formats.Light(file=f"light_{k:03d}.exr", direction=np.asarray(d, float)) for k, d in enumerate(directions)]
-    simulate.write_capture(folder, maps, lights, {"type": "orthographic"}, "brdf",
-                           [images[:, :, k] for k in range(images.shape[2])],
+    """A radiance capture (irradiance 1) of distant lights from flat-frame BRDF images (H, W, n, 3)
+    as :func:`render` gives them."""
+    lights = [formats.Light(file=f"light_{k:03d}.exr", direction=np.asarray(d, float), irradiance=np.ones(3))
+              for k, d in enumerate(directions)]
+    simulate.write_capture(folder, maps, lights, {"type": "orthographic"}, "radiance",
+                           [images[:, :, k] * np.float32(d[2]) for k, d in enumerate(directions)],
                            simulate.Noise(relative=noise, seed=seed), dtype="float")
     return folder

@@ -109,3 +109,25 @@ def test_noise_model_is_estimated_from_residuals():
     sigma = np.sqrt(0.02 ** 2 * m ** 2 + 0.005 ** 2 / c ** 2)
     a, b = weights.noise_model(sigma * rng.standard_normal(m.shape), m, c)
     assert abs(np.median(np.sqrt(a)) - 0.02) < 0.002 and abs(np.median(np.sqrt(b)) - 0.005) < 0.0007
+
+
+def test_tilted_isotropic_sample_gets_its_normal_and_no_fiber(tmp_path):
+    """An isotropic sample tilted 10 degrees (a uniform normal: the lights turned in its frame),
+    two rings, 2% noise: the fitted normals are within 0.5 degree (median), the pixels stay
+    diffuse with k_f = 0, and normal.exr holds them as (n + 1) / 2. Flat (fit_normals=False) the
+    tilt's first harmonic is taken for fibers."""
+    size = 24
+    maps_in = ps.isotropic_maps(size)
+    n = np.array([np.sin(np.radians(10.0)), 0.0, np.cos(np.radians(10.0))])
+    directions = ps.ring_directions((30.0, 60.0))
+    ps.write(tmp_path / "cap", maps_in, directions, ps.render(maps_in, directions, np.broadcast_to(n, (size, size, 3))))
+    maps, _ = run_fit(tmp_path / "cap")
+    fitted = evaluate.surface_normals(maps)
+    fitted = NONE_AXIS if fitted is None else fitted               # (all flat)
+    error = np.degrees(np.arccos(np.clip(np.sum(fitted * n, -1), -1, 1)))
+    assert np.median(error) < 0.5, np.median(error)
+    assert np.mean(maps.extra["fit_case"] == fitting.FIT_DIFFUSE) >= 0.95
+    assert np.mean(maps.fiber_color.max(-1) == 0) >= 0.95
+    flat, _ = run_fit(tmp_path / "cap", fit_normals=False)
+    assert evaluate.surface_normals(flat) is None
+    assert np.mean(flat.fiber_color.max(-1) == 0) < 0.5

@@ -15,9 +15,11 @@ from .irls import irls_gaussian, sorted_indices
 from .lobe import lobe_and_gradient
 from .options import (BETA_RANGE, ELEVATION_LIMIT, FIT_DIFFUSE, FIT_ONE_LOBE, FIT_TWO_LOBES, NO_FIBER_AXIS,
                       NO_FIBER_WIDTH)
-from .orbit import take_pixels
+from .orbit import coat_reflection, take_pixels
 from .refine import BandData, LobeFit, refine
 from .robust import robust_refit
+from .normals import (FLAT, lambertian_normals, light_directions, local_geometry, params_in, refine_normals,
+                      shading_frames, significant_normals)
 from .select import select_lobe
 from .weights import shadowed_samples
 from .symmetry import symmetry_axis
@@ -38,11 +40,93 @@ class BandResult:
     lobe_rejected: np.ndarray = None     # (P,) bool: a lobe was fitted but is not significant (select.py)
     dropped: np.ndarray = None           # (P,) int32: samples of zero robust weight (robust.py)
     noise: np.ndarray = None             # (P, 2) float32: the pixel's noise model (sqrt a, sqrt b) (weights.py)
+    normal: np.ndarray = None            # (P, 3) float32: the fitted normal (normals.py), None: flat
 
 
-def fit_band(signal, geom, ior, rings, options, width=None):
+def fit_band(signal, geom, ior, rings, options, width=None, radiance=False):
     """Fit P pixels. signal: (P, n, 3) BRDF values; geom: OrbitGeometry. Returns BandResult.
-    ``width``: the pixels are rows of this width (steep pixels then pool their axes, tail.pool_axes)."""
+    ``width``: the pixels are rows of this width (steep pixels then pool their axes, tail.pool_axes).
+    ``radiance``: the samples are radiance over the flat cosine (a radiance capture), so a tilted
+    normal scales them by max(n . wi, 0) / wi_z; with ``options.fit_normals`` each pixel's normal is
+    then fitted (fitting/normals.py) and the lobe fitted in its shading frame."""
+    wi, wo = light_directions(geom, ior), geom.wo
+    coat = coat_reflection(wi, wo, ior, options) if options.subtract_coat and options.robust_iterations else None
+    if not (options.fit_normals and radiance):
+        return _fit_in_frame(signal, geom, coat, ior, rings, options, width)
+    pixels = signal.shape[0]
+    flat = np.tile(FLAT, (pixels, 1))
+    # The flat fit first (the ideal case's), then the normal jointly with its lobe: Gauss-Newton on
+    # the normal from the flat one and from trimmed Lambertian photometric stereo, the fiber axis held
+    # in the sample frame and the colours solved; the better is kept where it beats flat (BIC).
+    first, weights = _fit_in_frame(signal, geom, coat, ior, rings, options, width, keep_weights=True)
+    params = np.stack([first.azimuth, first.elevation, first.log_beta], -1)
+    # Trimmed Lambertian photometric stereo for the second start (radiance-like: times wi_z, over T T).
+    lambert = grey_signal(signal) * wi[..., 2] / np.maximum(geom.transmittance(ior), 1e-6)
+    stereo, _ = lambertian_normals(lambert, wi, weights)
+    best, best_rss, rss_flat = refine_normals(signal, weights, wi, wo, flat, params, ior, True,
+                                              options.normal_iterations, frame=flat)
+    other, other_rss, _ = refine_normals(signal, weights, wi, wo, stereo, params, ior, True,
+                                         options.normal_iterations, frame=flat)
+    better = other_rss < best_rss
+    best, best_rss = np.where(better[:, None], other, best), np.where(better, other_rss, best_rss)
+    normal = significant_normals(best, best_rss, rss_flat, 3 * signal.shape[1], options.selection_penalty)
+    tilted = np.flatnonzero(np.any(normal != FLAT, -1))
+    if tilted.size == 0:
+        first.normal = flat.astype(np.float32)
+        return first
+    # The tilted pixels fitted again in their shading frames (the whole search: the flat fit's lobe
+    # took part of the tilt), with the clear coat taken off in their frames (the band's was taken off
+    # flat); then the normal again with that fit's lobe and signal, and the fit again from there
+    # (options.normal_rounds fits in all).
+    sub = geom.subset(tilted)
+    wi_t, signal_t = light_directions(sub, ior), take_pixels(signal, tilted)
+    n_t, start = normal[tilted], None               # round 1: the whole search in the shading frame
+    for round_ in range(max(1, options.normal_rounds)):
+        local = local_geometry(wi_t, sub.wo, n_t, ior, True)
+        signal_l, coat_l = _coat_in_frame(signal_t, sub, local, n_t, ior, options)
+        again, weights_t = _fit_in_frame(signal_l, local, coat_l, ior, rings, options, None, start=start,
+                                         irls_steps=first.irls_steps[tilted], keep_weights=True)
+        start = np.stack([again.azimuth, again.elevation, again.log_beta], -1)
+        if round_ + 1 < options.normal_rounds:
+            moved, _, _ = refine_normals(signal_l, weights_t, wi_t, sub.wo, n_t, start, ior, True,
+                                         options.normal_iterations, frame=n_t)
+            start, n_t = params_in(start, n_t, moved), moved
+    for field in dataclasses.fields(BandResult):
+        value = getattr(again, field.name)
+        if value is not None:
+            getattr(first, field.name)[tilted] = value
+    normal[tilted] = n_t
+    first.normal = normal.astype(np.float32)
+    return first
+
+
+def _coat_in_frame(signal, flat, local, normal, ior, options):
+    """``signal`` (P, n, 3) with the flat frame's coat (taken off by the pipeline) put back and the
+    coat of the shading frames of ``normal`` taken off, times max(n . wi, 0) / wi_z (a copy), and
+    that coat (P, n) (None where the options take off no coat)."""
+    if not options.subtract_coat:
+        return signal, None
+    wi = light_directions(flat, ior)
+    wi_l = np.einsum("pkj,pnj->pnk", _frames(normal), np.broadcast_to(wi, (normal.shape[0],) + wi.shape[1:]))
+    wo_l = np.einsum("pkj,pj->pk", _frames(normal), np.broadcast_to(flat.wo, normal.shape))
+    ratio = np.maximum(wi_l[..., 2], 0.0) / np.maximum(wi[..., 2], 1e-6)
+    change = coat_reflection(wi, flat.wo, ior, options) - coat_reflection(wi_l.astype(np.float32),
+                                                                          wo_l.astype(np.float32), ior, options) * ratio
+    return signal + change[..., None].astype(np.float32), coat_reflection(wi_l.astype(np.float32), wo_l.astype(
+        np.float32), ior, options) * ratio
+
+
+def _frames(normal):
+    t, b = shading_frames(normal)
+    return np.stack([t, b, normal], 1)
+
+
+def _fit_in_frame(signal, geom, coat, ior, rings, options, width=None, start=None, irls_steps=None,
+                  keep_weights=False):
+    """:func:`fit_band` in the frames of ``geom`` (flat, or each pixel's shading frame). ``start``
+    (P, 3): fit from these (azimuth, elevation, log width) with no search (colours, refinement,
+    robust weights, selection only). ``keep_weights``: also return the samples' weights (P, n).
+    ``coat`` (P or 1, n) or None: the coat taken off the signal (its noise counts in the weights)."""
     s_in, s_out = geom.refracted(ior)
     t_io = geom.transmittance(ior).astype(np.float32, copy=False)    # (P or 1, n)
     diffuse_basis = t_io * np.float32(1.0 / np.pi)
@@ -59,7 +143,68 @@ def fit_band(signal, geom, ior, rings, options, width=None):
             signal, t_io, diffuse_basis = signal * lit[..., None], t_io * lit, diffuse_basis * lit
     energy = signal_energy(signal)
     moments = diffuse_moments(signal, diffuse_basis)          # shared by every start's colour fit
+    if start is None:
+        params, k_d, k_f, rss, lobe, psi_h, fiber_basis, irls_steps = _search(
+            signal, grey, energy, moments, s_in, s_out, t_io, diffuse_basis, rings, options)
+    else:
+        params = np.asarray(start, np.float64)
+        lobe, _, psi_h = lobe_and_gradient(s_in, s_out, params[:, 0], params[:, 1], params[:, 2], gradient=False)
+        fiber_basis = t_io * lobe
+        k_d, k_f, rss = solve_colours(signal, diffuse_basis, fiber_basis, energy, moments=moments)
+    refine_steps = np.zeros(signal.shape[0], np.int32)
+    if options.refine_iterations > 0:
+        fitted = refine(BandData(signal, energy, s_in, s_out, t_io, diffuse_basis),
+                        LobeFit(params, k_d, k_f, rss, lobe, psi_h), options.refine_iterations)
+        if options.tail_elevations_deg and start is None:
+            data = BandData(signal, energy, s_in, s_out, t_io, diffuse_basis)
+            fitted, _ = tail_search(data, fitted, options)
+            if options.pool_axes:
+                fitted, _ = pool_axes(data, fitted, width, options)
+        params, k_d, k_f, rss = fitted.params, fitted.k_d, fitted.k_f, fitted.rss
+        refine_steps, lobe, psi_h = fitted.steps, fitted.lobe, fitted.psi_h
+        fiber_basis = None
+    fiber_basis = t_io * lobe if fiber_basis is None else fiber_basis
+    dropped = np.zeros(signal.shape[0], np.int32)
+    noise = np.zeros((signal.shape[0], 2), np.float32)
+    if options.robust_iterations > 0:
+        # Issue 17: reweighted refits (expected noise, outliers down-weighted); the test and the fit
+        # error below then see the weighted residuals (fitting/robust.py).
+        if plain is not None:                               # the shadows' weights from here on: the residuals'
+            signal, energy, t_io, diffuse_basis = plain.signal, plain.energy, plain.t_io, plain.diffuse_basis
+            grey = grey_signal(signal)
+        robust = robust_refit(BandData(signal, energy, s_in, s_out, t_io, diffuse_basis, coat),
+                              LobeFit(params, k_d, k_f, rss, lobe, psi_h, refine_steps), ior, options)
+        fitted = robust.fit
+        params, k_d, k_f, rss = fitted.params, fitted.k_d, fitted.k_f, fitted.rss
+        refine_steps, lobe, psi_h = fitted.steps, fitted.lobe, fitted.psi_h
+        fiber_basis = t_io * lobe
+        test = robust.test_data
+        energy = test.energy
+        moments = diffuse_moments(test.signal, test.diffuse_basis)
+        k_d, k_f, rss = solve_colours(test.signal, test.diffuse_basis, test.t_io * lobe, energy, moments=moments)
+        dropped = (robust.robust == 0).sum(-1).astype(np.int32)
+        noise[:] = np.sqrt(np.concatenate(robust.noise, -1))
+    rejected = np.zeros(signal.shape[0], bool)
+    if options.select_lobe:
+        had_lobe = k_f.max(-1) > 0
+        k_d, k_f, rss, significant = select_lobe(k_d, k_f, rss, energy, moments, 3 * signal.shape[1],
+                                                 options.selection_penalty)
+        rejected = had_lobe & ~significant
+    fit_case, fit_error = classify(grey, k_f, fiber_basis, psi_h, rss)
+    irls_steps = np.zeros(signal.shape[0], np.int32) if irls_steps is None else irls_steps
+    result = BandResult(k_d, k_f, params[:, 0], params[:, 1], params[:, 2], fit_case, fit_error, irls_steps,
+                        refine_steps, rejected, dropped, noise)
+    if keep_weights:
+        weights = robust.kept if options.robust_iterations > 0 else np.ones(rss.shape + (signal.shape[1],))
+        return result, weights
+    return result
 
+
+
+
+def _search(signal, grey, energy, moments, s_in, s_out, t_io, diffuse_basis, rings, options):
+    """The thesis's search and the extra starts: (params (P, 3), k_d, k_f, rss, lobe, psi_h,
+    fiber_basis or None, IRLS steps)."""
     # Thesis lines 7-11: the fold axis (fiber azimuth). The best axis and the one
     # 90 degrees away (a planar fiber's second symmetry) are both carried on.
     best_axis = symmetry_axis(grey, rings, options.azimuth_samples, options.axis_penalty)
@@ -115,48 +260,7 @@ def fit_band(signal, geom, ior, rings, options, width=None):
         lobe, _, psi_h = lobe_and_gradient(s_in, s_out, best["azimuth"], best["elevation"], best["log_beta"],
                                            gradient=False)
         fiber_basis = None
-    refine_steps = np.zeros(signal.shape[0], np.int32)
-    if options.refine_iterations > 0:
-        fitted = refine(BandData(signal, energy, s_in, s_out, t_io, diffuse_basis),
-                        LobeFit(params, k_d, k_f, rss, lobe, psi_h), options.refine_iterations)
-        if options.tail_elevations_deg:
-            data = BandData(signal, energy, s_in, s_out, t_io, diffuse_basis)
-            fitted, _ = tail_search(data, fitted, options)
-            if options.pool_axes:
-                fitted, _ = pool_axes(data, fitted, width, options)
-        params, k_d, k_f, rss = fitted.params, fitted.k_d, fitted.k_f, fitted.rss
-        refine_steps, lobe, psi_h = fitted.steps, fitted.lobe, fitted.psi_h
-        fiber_basis = None
-    fiber_basis = t_io * lobe if fiber_basis is None else fiber_basis
-    dropped = np.zeros(signal.shape[0], np.int32)
-    noise = np.zeros((signal.shape[0], 2), np.float32)
-    if options.robust_iterations > 0:
-        # Issue 17: reweighted refits (expected noise, outliers down-weighted); the test and the fit
-        # error below then see the weighted residuals (fitting/robust.py).
-        if plain is not None:                               # the shadows' weights from here on: the residuals'
-            signal, energy, t_io, diffuse_basis = plain.signal, plain.energy, plain.t_io, plain.diffuse_basis
-            grey = grey_signal(signal)
-        robust = robust_refit(BandData(signal, energy, s_in, s_out, t_io, diffuse_basis),
-                              LobeFit(params, k_d, k_f, rss, lobe, psi_h, refine_steps), ior, options)
-        fitted = robust.fit
-        params, k_d, k_f, rss = fitted.params, fitted.k_d, fitted.k_f, fitted.rss
-        refine_steps, lobe, psi_h = fitted.steps, fitted.lobe, fitted.psi_h
-        fiber_basis = t_io * lobe
-        test = robust.test_data
-        energy = test.energy
-        moments = diffuse_moments(test.signal, test.diffuse_basis)
-        k_d, k_f, rss = solve_colours(test.signal, test.diffuse_basis, test.t_io * lobe, energy, moments=moments)
-        dropped = (robust.robust == 0).sum(-1).astype(np.int32)
-        noise[:] = np.sqrt(np.concatenate(robust.noise, -1))
-    rejected = np.zeros(signal.shape[0], bool)
-    if options.select_lobe:
-        had_lobe = k_f.max(-1) > 0
-        k_d, k_f, rss, significant = select_lobe(k_d, k_f, rss, energy, moments, 3 * signal.shape[1],
-                                                 options.selection_penalty)
-        rejected = had_lobe & ~significant
-    fit_case, fit_error = classify(grey, k_f, fiber_basis, psi_h, rss)
-    return BandResult(k_d, k_f, params[:, 0], params[:, 1], params[:, 2], fit_case, fit_error, best["steps"],
-                      refine_steps, rejected, dropped, noise)
+    return params, k_d, k_f, rss, lobe, psi_h, fiber_basis, best["steps"]
 
 
 def classify(grey, k_f, fiber_basis, psi_h, rss):
@@ -172,19 +276,21 @@ def classify(grey, k_f, fiber_basis, psi_h, rss):
     return fit_case.astype(np.int32), (rms / level).astype(np.float32)
 
 
-def _fit_masked(signal, geom, ior, rings, options, mask, width=None):
+def _fit_masked(signal, geom, ior, rings, options, mask, width=None, radiance=False):
     if mask is None or mask.all():
-        return fit_band(signal, geom, ior, rings, options, width)
+        return fit_band(signal, geom, ior, rings, options, width, radiance)
     pixels = signal.shape[0]
     result = BandResult(np.zeros((pixels, 3), np.float32), np.zeros((pixels, 3), np.float32),
                         np.zeros(pixels), np.zeros(pixels), np.full(pixels, math.log(0.2)),
                         np.full(pixels, FIT_DIFFUSE, np.int32), np.zeros(pixels, np.float32),
                         np.zeros(pixels, np.int32), np.zeros(pixels, np.int32), np.zeros(pixels, bool),
-                        np.zeros(pixels, np.int32), np.zeros((pixels, 2), np.float32))
+                        np.zeros(pixels, np.int32), np.zeros((pixels, 2), np.float32),
+                        np.tile(np.float32(FLAT), (pixels, 1)))
     if mask.any():
-        sub = fit_band(take_pixels(signal, mask), geom.subset(mask), ior, rings, options)
+        sub = fit_band(take_pixels(signal, mask), geom.subset(mask), ior, rings, options, None, radiance)
         for field in dataclasses.fields(BandResult):
-            getattr(result, field.name)[mask] = getattr(sub, field.name)
+            if getattr(sub, field.name) is not None:
+                getattr(result, field.name)[mask] = getattr(sub, field.name)
     return result
 
 
@@ -204,4 +310,6 @@ def band_maps(band, shape):
             "highlight_width": width.reshape(shape).astype(np.float32),
             "fit_case": band.fit_case.reshape(shape).astype(np.float32),
             "dropped_samples": band.dropped.reshape(shape).astype(np.float32),
+            "normal": (np.float32(0.5) * (np.tile(np.float32(FLAT), (len(none), 1)) if band.normal is None
+                                          else band.normal) + np.float32(0.5)).reshape(shape + (3,)).astype(np.float32),
             "fit_error": band.fit_error.reshape(shape)}

@@ -57,6 +57,11 @@ class FitOptions:
     # noise_weights: each sample also by its expected noise (estimated from the band's residuals).
     robust_iterations: int = 3
     noise_weights: bool = True
+    # A normal per pixel (issue 17, fitting/normals.py), radiance captures only: photometric stereo,
+    # then this many Gauss-Newton steps on the normal with the lobe held, kept where the BIC says so.
+    fit_normals: bool = True
+    normal_iterations: int = 4
+    normal_rounds: int = 2            # fits in the shading frame, each after the normal's refinement
     shadow_ratio: float = 0.5         # samples under this share of the pixel's diffuse level: cast shadows
     subtract_coat: bool = True        # remove the (tiny) GGX coat before fitting
     coat_roughness: float = model.DEFAULT_COAT_ROUGHNESS

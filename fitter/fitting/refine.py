@@ -27,6 +27,7 @@ class BandData:
     s_out: np.ndarray
     t_io: np.ndarray
     diffuse_basis: np.ndarray
+    coat: np.ndarray = None      # (P or 1, n): the clear coat taken off the signal (its noise stays), or None
 
 
 @dataclasses.dataclass

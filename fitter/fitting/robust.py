@@ -19,12 +19,13 @@ class RobustFit:
     on, ``robust`` (P, n) the Tukey weights (0: a dropped sample), ``noise`` (a, b) of
     weights.noise_model; ``test_data``: the data whitened with the noise weights and the dropped
     samples left out but no soft Tukey weights, for the model selection (soft weights tuned to
-    the lobe's fit would favour the lobe)."""
+    the lobe's fit would favour the lobe), and ``kept`` those weights (P, n)."""
     fit: LobeFit
     data: object
     robust: np.ndarray
     noise: tuple
     test_data: object = None
+    kept: np.ndarray = None
 
 
 def robust_refit(data, fit, ior, options):
@@ -38,7 +39,11 @@ def robust_refit(data, fit, ior, options):
         prediction = predict(fit.k_d, fit.k_f, data.diffuse_basis, data.t_io * fit.lobe)
         residual = grey - prediction
         noise = noise_model(residual, prediction, cosine)          # again from each fit's residuals
-        variance = expected_variance(prediction, cosine, *noise)
+        # The shot-like term of a sample above the model by its own value: a specular or saturated
+        # sample is as noisy as it is bright, whatever the model says.
+        # The coat taken off the signal left its noise behind: it counts in the expected noise.
+        coat = 0.0 if data.coat is None else data.coat
+        variance = expected_variance(np.maximum(prediction, grey) + coat, cosine, *noise)
         robust = tukey_weights(residual, np.sqrt(variance))
         weights = robust / variance if options.noise_weights else robust
         weights /= np.maximum(weights.mean(-1, keepdims=True), 1e-300)      # mean 1 per pixel
@@ -51,4 +56,4 @@ def robust_refit(data, fit, ior, options):
             fit = stepped
     kept = (robust > 0) / (variance if options.noise_weights else 1.0)
     kept /= np.maximum(kept.mean(-1, keepdims=True), 1e-300)
-    return RobustFit(fit, white, robust.astype(np.float32), noise, whiten(data, kept))
+    return RobustFit(fit, white, robust.astype(np.float32), noise, whiten(data, kept), kept.astype(np.float32))

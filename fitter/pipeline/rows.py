@@ -101,7 +101,8 @@ def fit_rows(capture, row_begin, row_end, options=None, progress=null_progress, 
                 signal[..., c] -= coat
         elif options.subtract_coat:
             signal = _subtract_coat(signal, geom, capture.ior, options, width)
-        band = _fit_masked(signal, geom, capture.ior, rings, options, mask, width)
+        # Photographs (radiance, also under a white reference) are over the flat cosine: a normal shows.
+        band = _fit_masked(signal, geom, capture.ior, rings, options, mask, width, capture.values == "radiance")
         # No signal: nothing positive to fit in any photograph, so both colours are zero.
         dark = (band.diffuse.max(axis=1) <= 0) & (band.fiber_color.max(axis=1) <= 0)
         fitted = band.diffuse.shape[0] if mask is None else int(mask.sum())

@@ -27,10 +27,10 @@ from ..fitting.matte import BlockSums, fill_unobserved
 
 
 CHANNELS = {"diffuse": 3, "fiber_color": 3, "fiber_direction": 3, "highlight_width": 1, "fit_case": 1, "fit_error": 1,
-            "dropped_samples": 1}
+            "dropped_samples": 1, "normal": 3}
 
 
-EXTRA = (("fit_case", 1), ("fit_error", 1), ("dropped_samples", 1))
+EXTRA = (("fit_case", 1), ("fit_error", 1), ("dropped_samples", 1), ("normal", 3))
 
 
 SAMPLE_PIXELS = 1 << 18
@@ -208,7 +208,7 @@ class MemorySink:
         maps = formats.WoodMaps(out["diffuse"], out["fiber_color"], out["fiber_direction"], out["highlight_width"],
                                 capture.pixel_pitch_m, capture.ior,
                                 extra={"fit_case": out["fit_case"], "fit_error": out["fit_error"],
-                                       "dropped_samples": out["dropped_samples"]},
+                                       "dropped_samples": out["dropped_samples"], "normal": out["normal"]},
                                 info={"fit_report": "report.json"})
         if maps_dir is not None:
             peak = report_stats.fiber_peak()     # as StreamSink does

@@ -181,3 +181,34 @@ def as_maps(result, height, width, pixel_pitch_m=1e-5, ior=model.DEFAULT_IOR):
     return formats.WoodMaps(result["diffuse"].reshape(shape + (3,)), result["fiber_color"].reshape(shape + (3,)),
                             result["fiber_direction"].reshape(shape + (3,)),
                             result["highlight_width"].reshape(shape), pixel_pitch_m, ior)
+
+
+# --------------------------------------------------------------------------- photometric stereo (issue 17)
+
+def trimmed_lambertian(signal, wi, dark=0.2, bright=0.05):
+    """Trimmed Lambertian photometric stereo (Woodham 1980, with each pixel's darkest ``dark`` and
+    brightest ``bright`` share of samples dropped): a normal and an RGB albedo per pixel.
+
+    signal: (P, n, 3) radiance over the flat cosine (a radiance capture's BRDF-like values: the
+    Lambertian part is albedo / pi * max(n . wi, 0) / wi_z); wi: (P or 1, n, 3). Returns
+    (normal (P, 3), albedo (P, 3))."""
+    grey = signal.mean(-1) * wi[..., 2]
+    normal, _ = fitting.lambertian_normals(grey, wi, dark=dark, bright=bright)
+    # The albedo per channel by least squares over the same samples, at the normal.
+    pixels, n = grey.shape
+    order = np.argsort(grey, axis=-1)
+    rank = np.empty_like(order)
+    np.put_along_axis(rank, order, np.arange(n)[None].repeat(pixels, 0), axis=-1)
+    keep = (rank >= int(dark * n)) & (rank < n - int(bright * n))
+    shade = np.maximum(np.einsum("pnj,pj->pn", np.broadcast_to(wi, (pixels,) + wi.shape[1:]), normal), 0.0) / np.pi
+    x = np.where(keep, shade, 0.0)
+    y = signal * wi[..., 2:3]
+    albedo = np.einsum("pn,pnc->pc", x, y) / np.maximum(np.sum(x * x, -1), 1e-30)[:, None]
+    return normal, np.maximum(albedo, 0.0)
+
+
+def lambertian_predict(normal, albedo, wi):
+    """The trimmed Lambertian model's radiance over the flat cosine (P, n, 3) under wi (P or 1, n, 3)."""
+    pixels = normal.shape[0]
+    shade = np.maximum(np.einsum("pnj,pj->pn", np.broadcast_to(wi, (pixels,) + wi.shape[1:]), normal), 0.0)
+    return albedo[:, None, :] / np.pi * (shade / np.maximum(wi[..., 2], 1e-6))[..., None]

@@ -45,6 +45,27 @@ def hemisphere_directions(count=200, max_incidence_deg=85.0, seed=12345):
     return np.stack([r * np.cos(phi), r * np.sin(phi), z], -1)
 
 
+def relit(maps, wi, wo):
+    """The fitted maps' radiance over the flat cosine (H * W, n, 3) under distant lights wi
+    (1, n, 3), camera along wo (3,): what a radiance capture's samples hold (f_r in each pixel's
+    shading frame, where ``maps`` has a ``normal`` map, times max(n . wi, 0) / wi_z)."""
+    flat = lambda name: getattr(maps, name).reshape((-1,) + getattr(maps, name).shape[2:])  # noqa: E731
+    p = {name: flat(name)[:, None] for name in ("diffuse", "fiber_color", "fiber_direction", "highlight_width")}
+    n = surface_normals(maps)
+    wi = np.asarray(wi, np.float32)
+    if n is None:
+        return model.wood_brdf(wi, np.asarray(wo, np.float32)[None, None], ior=maps.ior, **p)
+    n = n.reshape(-1, 3)[:, None]
+    wi_l = _normals.to_shading_frame(wi, n).astype(np.float32)
+    wo_l = _normals.to_shading_frame(np.broadcast_to(np.asarray(wo, np.float32), wi.shape), n).astype(np.float32)
+    return model.wood_brdf(wi_l, wo_l, ior=maps.ior, **p) * (np.maximum(wi_l[..., 2], 0.0) / wi[..., 2])[..., None]
+
+
+def heldout_error(predicted, observed):
+    """Per-pixel relative RMS difference (P,) of predicted and observed samples (P, n, 3)."""
+    return np.sqrt(np.sum((predicted - observed) ** 2, (1, 2)) / np.maximum(np.sum(observed ** 2, (1, 2)), 1e-30))
+
+
 def _relative_rms(fitted, truth, wi, wo, chunk):
     """Per-pixel relative RMS difference of f_r(wi, wo) cos(wi) of two maps over the sample
     pairs (wi, wo): wi (1, k, 3), wo (1, k, 3) or (3,). (height, width)."""

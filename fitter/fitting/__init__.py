@@ -5,7 +5,8 @@ model of docs/spec.md section 2.
 Modules in the order of a band's fit: ``options`` (the method's parameters), ``orbit`` (light and view
 geometry, the coat), ``rings`` (rings and their DFTs), ``symmetry`` (fiber azimuth), ``irls`` (elevation
 and width), ``colours`` (k_d, k_f), ``lobe`` (the fiber lobe and its gradient), ``refine`` (LM),
-``tail`` (steep fibers: the elevation x width search and pooled axes), ``select`` (is a lobe there: BIC), ``band`` (one band, all of the
+``tail`` (steep fibers: the elevation x width search and pooled axes), ``select`` (is a lobe there: BIC), ``weights`` and ``robust`` (noise and outlier weights),
+``normals`` (a normal per pixel), ``band`` (one band, all of the
 above), ``matte`` (the fill of matte pixels). Shapes in docstrings: ``P`` pixels, ``n`` lights.
 Everything public is re-exported here; the modules import each other directly, never this package.
 """
@@ -42,6 +43,9 @@ from .tail import (
 )
 from .select import (
     diffuse_fit, delta_bic, select_lobe
+)
+from .normals import (
+    lambertian_normals, local_geometry, refine_normals, significant_normals, to_sample_frame, to_shading_frame
 )
 from .band import (
     BandResult, fit_band, classify, band_maps

@@ -15,12 +15,12 @@ from .irls import irls_gaussian, sorted_indices
 from .lobe import lobe_and_gradient
 from .options import (BETA_RANGE, ELEVATION_LIMIT, FIT_DIFFUSE, FIT_ONE_LOBE, FIT_TWO_LOBES, NO_FIBER_AXIS,
                       NO_FIBER_WIDTH)
-from .orbit import coat_reflection, take_pixels
+from .orbit import OrbitGeometry, coat_reflection, take_pixels
 from .refine import BandData, LobeFit, refine
 from .robust import robust_refit
 from .normals import (FLAT, lambertian_normals, light_directions, local_geometry, params_in, refine_normals,
-                      shading_frames, significant_normals)
-from .select import select_lobe
+                      shading_frames, significant_normals, _rss)
+from .select import delta_bic, select_lobe
 from .weights import shadowed_samples
 from .symmetry import symmetry_axis
 from .tail import pool_axes, tail_search
@@ -97,7 +97,42 @@ def fit_band(signal, geom, ior, rings, options, width=None, radiance=False):
             getattr(first, field.name)[tilted] = value
     normal[tilted] = n_t
     first.normal = normal.astype(np.float32)
+    if options.select_lobe:
+        _select_with_normals(first, signal, weights, wi, wo, stereo, ior, options)
     return first
+
+
+def _select_with_normals(result, signal, weights, wi, wo, stereo, ior, options):
+    """Model selection with each model's own normal (in place): the diffuse model gets a normal of
+    its own (Gauss-Newton from photometric stereo, k_f = 0), for a tilt and a broad lobe are alike
+    over a ring; a pixel keeps its lobe only where it beats that by the BIC of fitting/select.py."""
+    fibrous = np.flatnonzero(result.fiber_color.max(-1) > 0)
+    if fibrous.size == 0:
+        return
+    pick = lambda a: take_pixels(a, fibrous) if a.shape[0] == signal.shape[0] else a  # noqa: E731
+    y, w, wi_p, wo_p = take_pixels(signal, fibrous), weights[fibrous], pick(wi), pick(wo)
+    params = np.stack([result.azimuth[fibrous], result.elevation[fibrous], result.log_beta[fibrous]], -1)
+    n_lobe = result.normal[fibrous].astype(np.float64)
+    # The coat taken off in the lobe model's frame for both (the pipeline took it off flat).
+    y = _coat_in_frame(y, OrbitGeometry(wi_p, wo_p), None, n_lobe.astype(np.float32), ior, options)[0]
+    rss_lobe = _rss(y, w, wi_p, wo_p, n_lobe, params, ior, True)[2]
+    starts = [stereo[fibrous], n_lobe]
+    fits = [refine_normals(y, w, wi_p, wo_p, n0, params, ior, True, options.normal_iterations, diffuse_only=True)
+            for n0 in starts]
+    better = fits[1][1] < fits[0][1]
+    n_iso = np.where(better[:, None], fits[1][0], fits[0][0])
+    rss_iso = np.where(better, fits[1][1], fits[0][1])
+    k_iso = np.where(better[:, None], fits[1][3], fits[0][3])
+    samples = 3 * signal.shape[1]
+    lose = delta_bic(rss_iso, rss_lobe, samples, np.einsum("pnc,pn->p", y * y, w), options.selection_penalty) <= 0
+    gone = fibrous[lose]
+    result.fiber_color[gone] = 0.0
+    result.diffuse[gone] = k_iso[lose]
+    result.normal[gone] = n_iso[lose]
+    result.fit_case[gone] = FIT_DIFFUSE
+    result.lobe_rejected[gone] = True
+    level = np.maximum(grey_signal(y[lose]).mean(-1), 1e-12)
+    result.fit_error[gone] = (np.sqrt(rss_iso[lose] / np.maximum(3 * w[lose].sum(-1), 1e-30)) / level).astype(np.float32)
 
 
 def _coat_in_frame(signal, flat, local, normal, ior, options):

@@ -151,7 +151,7 @@ def params_in(params, from_normal, to_normal):
     return out
 
 
-def _rss(signal, weights, wi, wo, normal, params, ior, cosine_ratio, frame=None):
+def _rss(signal, weights, wi, wo, normal, params, ior, cosine_ratio, frame=None, diffuse_only=False):
     """Colours and residual (k_d, k_f, rss) of the lobe ``params`` (P, 3) at ``normal``, weighted;
     ``params`` in the shading frames of ``frame`` (P, 3) if given (the axis held in the sample frame)."""
     params = params if frame is None else params_in(params, frame, normal)
@@ -159,21 +159,25 @@ def _rss(signal, weights, wi, wo, normal, params, ior, cosine_ratio, frame=None)
     s_in, s_out = geom.refracted(ior)
     t_io = geom.transmittance(ior)
     lobe, _, _ = lobe_and_gradient(s_in, s_out, params[:, 0], params[:, 1], params[:, 2], gradient=False)
+    if diffuse_only:
+        lobe *= 0.0
     root = np.sqrt(weights).astype(np.float32)
     y = signal * root[..., None]
     t_w = t_io * root
     return solve_colours(y, t_w * np.float32(1.0 / np.pi), t_w * lobe)
 
 
-def refine_normals(signal, weights, wi, wo, normal, params, ior, cosine_ratio, iterations=4, step=2e-3, frame=None):
+def refine_normals(signal, weights, wi, wo, normal, params, ior, cosine_ratio, iterations=4, step=2e-3, frame=None,
+                   diffuse_only=False):
     """Gauss-Newton with damping on each pixel's normal (two tilt angles) from ``normal`` (P, 3),
     the lobe ``params`` (P, 3, fitted in the shading frames of ``frame``, default ``normal``) held
     as one fiber axis in the sample frame, and the colours solved at every trial (variable
-    projection). Returns (normal (P, 3), rss (P,) weighted, rss at the start (P,))."""
+    projection). ``diffuse_only``: the model without its lobe (k_f = 0). Returns (normal (P, 3),
+    rss (P,) weighted, rss at the start (P,)); with ``diffuse_only`` also k_d (P, 3)."""
     pixels = normal.shape[0]
     frame = normal if frame is None else frame
     normal = normal.copy()
-    k_d, k_f, rss = _rss(signal, weights, wi, wo, normal, params, ior, cosine_ratio, frame)
+    k_d, k_f, rss = _rss(signal, weights, wi, wo, normal, params, ior, cosine_ratio, frame, diffuse_only)
     start = rss.copy()
     lam = np.full(pixels, 1e-2)
     zeros = np.zeros(pixels)
@@ -184,7 +188,7 @@ def refine_normals(signal, weights, wi, wo, normal, params, ior, cosine_ratio, i
             s_in, s_out = geom.refracted(ior)
             t_io = geom.transmittance(ior)
             p = params_in(params, frame, n_)
-            lobe = lobe_and_gradient(s_in, s_out, p[:, 0], p[:, 1], p[:, 2], gradient=False)[0]
+            lobe = lobe_and_gradient(s_in, s_out, p[:, 0], p[:, 1], p[:, 2], gradient=False)[0] * (not diffuse_only)
             return (k_d[:, None, :] * (t_io / np.pi)[..., None] + k_f[:, None, :] * (t_io * lobe)[..., None]) * root
         base = prediction(normal)
         ja = (prediction(tilt(normal, np.full(pixels, step), zeros)) - base) / step
@@ -198,13 +202,15 @@ def refine_normals(signal, weights, wi, wo, normal, params, ior, cosine_ratio, i
         delta = np.clip(np.where(np.isfinite(delta), delta, 0.0), -0.2, 0.2)
         trial = tilt(normal, delta[:, 0], delta[:, 1])
         trial = np.where(trial[:, 2:3] > 0.05, trial, normal)
-        t_kd, t_kf, t_rss = _rss(signal, weights, wi, wo, trial, params, ior, cosine_ratio, frame)
+        t_kd, t_kf, t_rss = _rss(signal, weights, wi, wo, trial, params, ior, cosine_ratio, frame, diffuse_only)
         better = t_rss < rss
         normal = np.where(better[:, None], trial, normal)
         k_d = np.where(better[:, None], t_kd, k_d)
         k_f = np.where(better[:, None], t_kf, k_f)
         rss = np.where(better, t_rss, rss)
         lam = np.clip(np.where(better, lam / 5, lam * 5), 1e-6, 1e6)
+    if diffuse_only:
+        return normal, rss, start, k_d
     return normal, rss, start
 
 

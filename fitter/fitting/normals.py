@@ -76,11 +76,16 @@ def local_geometry(wi, wo, normal, ior, cosine_ratio):
     transmittances times max(n . wi, 0) / wi_z where ``cosine_ratio`` (radiance captures)."""
     normal = normal.astype(np.float32)
     t, b = shading_frames(normal)
-    frame = np.stack([t, b, normal], 1).astype(np.float32)               # (P, 3, 3): rows T, B, n
-    wi_l = np.einsum("pkj,pnj->pnk", frame, np.broadcast_to(wi, (normal.shape[0],) + wi.shape[1:]))
-    wo_l = np.einsum("pkj,pj->pk", frame, np.broadcast_to(wo, normal.shape))
-    s_in = model.component_planes(wi_l.shape[:-1], np.float32)
-    s_in[...] = model.refract_in(wi_l, ior)
+    pixels, count = normal.shape[0], wi.shape[1]
+    wi_l = model.component_planes((pixels, count), np.float32)
+    for k, axis in enumerate((t, b, normal)):              # component planes: no (P, n, 3) einsum
+        out = wi_l[..., k]
+        np.multiply(wi[..., 0], axis[:, 0:1], out=out)
+        out += wi[..., 1] * axis[:, 1:2]
+        out += wi[..., 2] * axis[:, 2:3]
+    wo_b = np.broadcast_to(wo, normal.shape)
+    wo_l = np.stack([np.sum(wo_b * axis, -1) for axis in (t, b, normal)], -1)
+    s_in = model.refract_in(wi_l, ior)
     s_out = model.refract_in(wo_l, ior)
     t_io = model.transmittance(wi_l, ior) * model.transmittance(wo_l, ior)[:, None]
     if cosine_ratio:
@@ -181,22 +186,24 @@ def refine_normals(signal, weights, wi, wo, normal, params, ior, cosine_ratio, i
     start = rss.copy()
     lam = np.full(pixels, 1e-2)
     zeros = np.zeros(pixels)
-    root = np.sqrt(weights)[..., None]
+    root = np.sqrt(weights)
+    grey = signal.mean(-1)
     for _ in range(iterations):
         def prediction(n_):
+            # The grey model (the normal is one for all channels): (P, n).
             geom = local_geometry(wi, wo, n_, ior, cosine_ratio)
             s_in, s_out = geom.refracted(ior)
             t_io = geom.transmittance(ior)
             p = params_in(params, frame, n_)
             lobe = lobe_and_gradient(s_in, s_out, p[:, 0], p[:, 1], p[:, 2], gradient=False)[0] * (not diffuse_only)
-            return (k_d[:, None, :] * (t_io / np.pi)[..., None] + k_f[:, None, :] * (t_io * lobe)[..., None]) * root
+            return (k_d.mean(-1)[:, None] * (t_io / np.pi) + k_f.mean(-1)[:, None] * (t_io * lobe)) * root
         base = prediction(normal)
         ja = (prediction(tilt(normal, np.full(pixels, step), zeros)) - base) / step
         jb = (prediction(tilt(normal, zeros, np.full(pixels, step))) - base) / step
-        r = signal * root - base
-        jtj = np.stack([np.stack([np.sum(ja * ja, (1, 2)), np.sum(ja * jb, (1, 2))], -1),
-                        np.stack([np.sum(ja * jb, (1, 2)), np.sum(jb * jb, (1, 2))], -1)], -2)
-        jtr = np.stack([np.sum(ja * r, (1, 2)), np.sum(jb * r, (1, 2))], -1)
+        r = grey * root - base
+        jtj = np.stack([np.stack([np.sum(ja * ja, -1), np.sum(ja * jb, -1)], -1),
+                        np.stack([np.sum(ja * jb, -1), np.sum(jb * jb, -1)], -1)], -2)
+        jtr = np.stack([np.sum(ja * r, -1), np.sum(jb * r, -1)], -1)
         damped = jtj + lam[:, None, None] * np.einsum("pii->pi", jtj)[:, :, None] * np.eye(2) + 1e-30 * np.eye(2)
         delta = np.linalg.solve(damped, jtr[..., None])[..., 0]
         delta = np.clip(np.where(np.isfinite(delta), delta, 0.0), -0.2, 0.2)

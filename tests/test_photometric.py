@@ -131,3 +131,17 @@ def test_tilted_isotropic_sample_gets_its_normal_and_no_fiber(tmp_path):
     flat, _ = run_fit(tmp_path / "cap", fit_normals=False)
     assert evaluate.surface_normals(flat) is None
     assert np.mean(flat.fiber_color.max(-1) == 0) < 0.5
+
+
+def test_report_names_a_dead_light(tmp_path):
+    """A light whose photograph is black (a dead LED) is dropped in every pixel, and report.json
+    lists it under lights_dropped, the others under lights_used."""
+    maps_in = ps.isotropic_maps(16)
+    directions = ps.ring_directions((60.0,), count=40)
+    images = ps.render(maps_in, directions)
+    images[:, :, 7] = 0.0
+    ps.write(tmp_path / "cap", maps_in, directions, images)
+    _, report = run_fit(tmp_path / "cap")
+    assert report["robust"]["lights_dropped"] == [7]
+    assert report["robust"]["lights_used"] == [k for k in range(40) if k != 7]
+    assert report["robust"]["light_dropped_share"][7] == 1.0

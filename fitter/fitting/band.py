@@ -41,6 +41,7 @@ class BandResult:
     dropped: np.ndarray = None           # (P,) int32: samples of zero robust weight (robust.py)
     noise: np.ndarray = None             # (P, 2) float32: the pixel's noise model (sqrt a, sqrt b) (weights.py)
     normal: np.ndarray = None            # (P, 3) float32: the fitted normal (normals.py), None: flat
+    dropped_mask: np.ndarray = None      # (P, n) bool: which samples the robust weights dropped
 
 
 def fit_band(signal, geom, ior, rings, options, width=None, radiance=False):
@@ -200,6 +201,7 @@ def _fit_in_frame(signal, geom, coat, ior, rings, options, width=None, start=Non
         fiber_basis = None
     fiber_basis = t_io * lobe if fiber_basis is None else fiber_basis
     dropped = np.zeros(signal.shape[0], np.int32)
+    dropped_mask = np.zeros(signal.shape[:2], bool)
     noise = np.zeros((signal.shape[0], 2), np.float32)
     if options.robust_iterations > 0:
         # Issue 17: reweighted refits (expected noise, outliers down-weighted); the test and the fit
@@ -217,7 +219,8 @@ def _fit_in_frame(signal, geom, coat, ior, rings, options, width=None, start=Non
         energy = test.energy
         moments = diffuse_moments(test.signal, test.diffuse_basis)
         k_d, k_f, rss = solve_colours(test.signal, test.diffuse_basis, test.t_io * lobe, energy, moments=moments)
-        dropped = (robust.robust == 0).sum(-1).astype(np.int32)
+        dropped_mask = robust.robust == 0
+        dropped = dropped_mask.sum(-1).astype(np.int32)
         noise[:] = np.sqrt(np.concatenate(robust.noise, -1))
     rejected = np.zeros(signal.shape[0], bool)
     if options.select_lobe:
@@ -228,7 +231,7 @@ def _fit_in_frame(signal, geom, coat, ior, rings, options, width=None, start=Non
     fit_case, fit_error = classify(grey, k_f, fiber_basis, psi_h, rss)
     irls_steps = np.zeros(signal.shape[0], np.int32) if irls_steps is None else irls_steps
     result = BandResult(k_d, k_f, params[:, 0], params[:, 1], params[:, 2], fit_case, fit_error, irls_steps,
-                        refine_steps, rejected, dropped, noise)
+                        refine_steps, rejected, dropped, noise, None, dropped_mask)
     if keep_weights:
         weights = robust.kept if options.robust_iterations > 0 else np.ones(rss.shape + (signal.shape[1],))
         return result, weights
@@ -320,7 +323,7 @@ def _fit_masked(signal, geom, ior, rings, options, mask, width=None, radiance=Fa
                         np.full(pixels, FIT_DIFFUSE, np.int32), np.zeros(pixels, np.float32),
                         np.zeros(pixels, np.int32), np.zeros(pixels, np.int32), np.zeros(pixels, bool),
                         np.zeros(pixels, np.int32), np.zeros((pixels, 2), np.float32),
-                        np.tile(np.float32(FLAT), (pixels, 1)))
+                        np.tile(np.float32(FLAT), (pixels, 1)), np.zeros(signal.shape[:2], bool))
     if mask.any():
         sub = fit_band(take_pixels(signal, mask), geom.subset(mask), ior, rings, options, None, radiance)
         for field in dataclasses.fields(BandResult):

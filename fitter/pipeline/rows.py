@@ -83,7 +83,8 @@ def fit_rows(capture, row_begin, row_end, options=None, progress=null_progress, 
     sink = sinks.MemorySink(height, width, row_begin) if keep else sink
     steps = {"pixels": 0, "irls_steps_sum": 0.0, "refine_steps_sum": 0.0,   # running sums, not per pixel
              "fitted_pixels": 0, "no_signal_pixels": 0, "lobe_rejected_pixels": 0, "dropped_samples": 0,
-             "pixels_with_dropped": 0, "noise_relative_sum": 0.0, "noise_read_sum": 0.0}
+             "pixels_with_dropped": 0, "noise_relative_sum": 0.0, "noise_read_sum": 0.0,
+             "dropped_per_light": np.zeros(n, np.int64)}
     stride = smooth_stride(capture)
 
     def fit_one(stack, mask, band_begin, band_end):
@@ -121,6 +122,7 @@ def fit_rows(capture, row_begin, row_end, options=None, progress=null_progress, 
         steps["pixels_with_dropped"] += int((band.dropped > 0).sum())
         steps["noise_relative_sum"] += float(band.noise[:, 0].sum())
         steps["noise_read_sum"] += float(band.noise[:, 1].sum())
+        steps["dropped_per_light"] = steps["dropped_per_light"] + band.dropped_mask.sum(0)
         timings["fit_s"] += seconds
         progress(band_end - row_begin, height, "fit")
 

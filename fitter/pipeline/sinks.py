@@ -138,7 +138,21 @@ def robust_report(capture, stats, options):
             "dropped_samples": int(stats.get("dropped_samples", 0)),
             "dropped_share": float(stats.get("dropped_samples", 0) / (fitted * len(capture.lights))),
             "pixels_with_dropped_share": float(stats.get("pixels_with_dropped", 0) / fitted),
-            "map": "dropped_samples"}
+            "map": "dropped_samples", **light_report(capture, stats)}
+
+
+LIGHT_DROPPED_SHARE = 0.5      # a light whose samples were dropped in more than this share of the pixels
+
+
+def light_report(capture, stats):
+    """``lights_used`` and ``lights_dropped`` (indices into the capture's lights) and each light's
+    share of dropped samples: a light dropped in most pixels (behind the relief, saturated, a
+    wrong position or intensity) is named, so a person can check it."""
+    per_light = np.asarray(stats.get("dropped_per_light", np.zeros(len(capture.lights))), np.float64)
+    share = per_light / max(stats.get("fitted_pixels", 0), 1)
+    dropped = [int(k) for k in np.flatnonzero(share > LIGHT_DROPPED_SHARE)]
+    return {"lights_used": [k for k in range(len(capture.lights)) if k not in dropped], "lights_dropped": dropped,
+            "light_dropped_share": [round(float(v), 4) for v in share]}
 
 
 def _write_report(folder, report):
@@ -166,6 +180,8 @@ def add_stats(total, part):
         total[key] += part.get(key, 0)
     for key, value in part["timings"].items():
         total["timings"][key] = total["timings"].get(key, 0.0) + value
+    if "dropped_per_light" in part:
+        total["dropped_per_light"] = total.get("dropped_per_light", 0) + np.asarray(part["dropped_per_light"])
 
 
 def collect(capture, maps_dir, keep_maps, options, ring_count, run, force=False):

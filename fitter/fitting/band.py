@@ -59,7 +59,7 @@ def fit_band(signal, geom, ior, rings, options, width=None, radiance=False):
     # The flat fit first (the ideal case's), then the normal jointly with its lobe: Gauss-Newton on
     # the normal from the flat one and from trimmed Lambertian photometric stereo, the fiber axis held
     # in the sample frame and the colours solved; the better is kept where it beats flat (BIC).
-    first, weights = _fit_in_frame(signal, geom, coat, ior, rings, options, width, keep_weights=True)
+    first, (weights, _) = _fit_in_frame(signal, geom, coat, ior, rings, options, width, keep_weights=True)
     params = np.stack([first.azimuth, first.elevation, first.log_beta], -1)
     # Trimmed Lambertian photometric stereo for the second start (radiance-like: times wi_z, over T T).
     lambert = grey_signal(signal) * wi[..., 2] / np.maximum(geom.transmittance(ior), 1e-6)
@@ -74,6 +74,8 @@ def fit_band(signal, geom, ior, rings, options, width=None, radiance=False):
     tilted = np.flatnonzero(np.any(normal != FLAT, -1))
     if tilted.size == 0:
         first.normal = flat.astype(np.float32)
+        if options.select_lobe:
+            _select_with_normals(first, signal, weights, wi, wo, stereo, ior, options)
         return first
     # The tilted pixels fitted again in their shading frames (the whole search: the flat fit's lobe
     # took part of the tilt), with the clear coat taken off in their frames (the band's was taken off
@@ -85,10 +87,11 @@ def fit_band(signal, geom, ior, rings, options, width=None, radiance=False):
     for round_ in range(max(1, options.normal_rounds)):
         local = local_geometry(wi_t, sub.wo, n_t, ior, True)
         signal_l, coat_l = _coat_in_frame(signal_t, sub, local, n_t, ior, options)
-        again, weights_t = _fit_in_frame(signal_l, local, coat_l, ior, rings, options, None, start=start,
-                                         irls_steps=first.irls_steps[tilted], keep_weights=True)
+        again, (_, weights_t) = _fit_in_frame(signal_l, local, coat_l, ior, rings, options, None, start=start,
+                                              irls_steps=first.irls_steps[tilted], keep_weights=True)
         start = np.stack([again.azimuth, again.elevation, again.log_beta], -1)
         if round_ + 1 < options.normal_rounds:
+            weights_t = weights_t * _off_coat(coat_l, signal_l)
             moved, _, _ = refine_normals(signal_l, weights_t, wi_t, sub.wo, n_t, start, ior, True,
                                          options.normal_iterations, frame=n_t)
             start, n_t = params_in(start, n_t, moved), moved
@@ -115,7 +118,8 @@ def _select_with_normals(result, signal, weights, wi, wo, stereo, ior, options):
     params = np.stack([result.azimuth[fibrous], result.elevation[fibrous], result.log_beta[fibrous]], -1)
     n_lobe = result.normal[fibrous].astype(np.float64)
     # The coat taken off in the lobe model's frame for both (the pipeline took it off flat).
-    y = _coat_in_frame(y, OrbitGeometry(wi_p, wo_p), None, n_lobe.astype(np.float32), ior, options)[0]
+    y, coat_y = _coat_in_frame(y, OrbitGeometry(wi_p, wo_p), None, n_lobe.astype(np.float32), ior, options)
+    w = w * _off_coat(coat_y, y)
     rss_lobe = _rss(y, w, wi_p, wo_p, n_lobe, params, ior, True)[2]
     starts = [stereo[fibrous], n_lobe]
     fits = [refine_normals(y, w, wi_p, wo_p, n0, params, ior, True, options.normal_iterations, diffuse_only=True)
@@ -152,6 +156,16 @@ def _coat_in_frame(signal, flat, local, normal, ior, options):
         np.float32), ior, options) * ratio
 
 
+def _off_coat(coat, signal, share=0.05):
+    """(P, n) 1 where the clear coat's reflection (P or 1, n, or None) is under ``share`` of the
+    pixel's mean signal, else 0: the coat's sharp peak moves with the normal, and the normal's
+    refinement does not model it."""
+    if coat is None:
+        return 1.0
+    level = grey_signal(signal).mean(-1, keepdims=True)
+    return (coat < share * level).astype(np.float32)
+
+
 def _frames(normal):
     t, b = shading_frames(normal)
     return np.stack([t, b, normal], 1)
@@ -161,13 +175,15 @@ def _fit_in_frame(signal, geom, coat, ior, rings, options, width=None, start=Non
                   keep_weights=False):
     """:func:`fit_band` in the frames of ``geom`` (flat, or each pixel's shading frame). ``start``
     (P, 3): fit from these (azimuth, elevation, log width) with no search (colours, refinement,
-    robust weights, selection only). ``keep_weights``: also return the samples' weights (P, n).
+    robust weights, selection only). ``keep_weights``: also return the samples' weights (P, n): those of
+    the robust fit and those of the expected noise with this frame's cast shadows left out.
     ``coat`` (P or 1, n) or None: the coat taken off the signal (its noise counts in the weights)."""
     s_in, s_out = geom.refracted(ior)
     t_io = geom.transmittance(ior).astype(np.float32, copy=False)    # (P or 1, n)
     diffuse_basis = t_io * np.float32(1.0 / np.pi)
     grey = grey_signal(signal)
     plain = None
+    shadow = np.zeros(signal.shape[:2], bool)
     if options.robust_iterations > 0:
         # Issue 17: cast shadows left out of the starts (zero weight; their grey at the diffuse level).
         shadow = shadowed_samples(grey, diffuse_basis, options.shadow_ratio)
@@ -233,8 +249,13 @@ def _fit_in_frame(signal, geom, coat, ior, rings, options, width=None, start=Non
     result = BandResult(k_d, k_f, params[:, 0], params[:, 1], params[:, 2], fit_case, fit_error, irls_steps,
                         refine_steps, rejected, dropped, noise, None, dropped_mask)
     if keep_weights:
-        weights = robust.kept if options.robust_iterations > 0 else np.ones(rss.shape + (signal.shape[1],))
-        return result, weights
+        # For the normal's refinement: the expected noise, cast shadows (in this frame) left out, but
+        # not the samples the robust weights dropped: a wrong normal's grazing residuals look like
+        # outliers, and they are what corrects it.
+        if options.robust_iterations > 0:
+            return result, (robust.kept, robust.noise_only * ~shadow)
+        ones = np.ones(rss.shape + (signal.shape[1],), np.float32)
+        return result, (ones, ones)
     return result
 
 

@@ -181,13 +181,23 @@ def distinct_azimuths(azimuths):
     return max(1, int((gaps > AZIMUTH_TOLERANCE).sum()))
 
 
+RING_TOLERANCES_DEG = (2.0, 5.0, 10.0, 20.0)
+
+
 def prepare_rings(capture):
+    """The rings of the fold symmetry: lights grouped by incidence within 2 degrees, or, where that
+    gives no ring of 6 (a dome whose lights sit at scattered elevations, issue 17), within the
+    first of RING_TOLERANCES_DEG that does: the band only seeds the axis search; every light
+    enters the fits with its own direction."""
     rings = []
-    for indices, azimuths in ring_groups(capture):
-        if len(indices) < 6 or distinct_azimuths(azimuths) < 6:
-            continue  # too few lights (or azimuths) in this ring to fold; they still count in the fits
-        matrix, mask, g0 = resample_ring(azimuths)
-        rings.append((indices, matrix, mask, g0, RingTransform(len(mask))))
+    for tolerance in RING_TOLERANCES_DEG:
+        for indices, azimuths in ring_groups(capture, tolerance):
+            if len(indices) < 6 or distinct_azimuths(azimuths) < 6:
+                continue  # too few lights (or azimuths) in this ring to fold; they still count in the fits
+            matrix, mask, g0 = resample_ring(azimuths)
+            rings.append((indices, matrix, mask, g0, RingTransform(len(mask))))
+        if rings:
+            break
     if not rings:
         raise formats.FormatError(f"{capture.json_path}: no ring of at least 6 lights at one incidence angle "
                                   f"and 6 different azimuths to find the fiber axis")

@@ -19,13 +19,15 @@ class RobustFit:
     on, ``robust`` (P, n) the Tukey weights (0: a dropped sample), ``noise`` (a, b) of
     weights.noise_model; ``test_data``: the data whitened with the noise weights and the dropped
     samples left out but no soft Tukey weights, for the model selection (soft weights tuned to
-    the lobe's fit would favour the lobe), and ``kept`` those weights (P, n)."""
+    the lobe's fit would favour the lobe), and ``kept`` those weights (P, n); ``noise_only`` (P, n)
+    the expected noise's weights alone."""
     fit: LobeFit
     data: object
     robust: np.ndarray
     noise: tuple
     test_data: object = None
     kept: np.ndarray = None
+    noise_only: np.ndarray = None
 
 
 def robust_refit(data, fit, ior, options):
@@ -56,4 +58,7 @@ def robust_refit(data, fit, ior, options):
             fit = stepped
     kept = (robust > 0) / (variance if options.noise_weights else 1.0)
     kept /= np.maximum(kept.mean(-1, keepdims=True), 1e-300)
-    return RobustFit(fit, white, robust.astype(np.float32), noise, whiten(data, kept), kept.astype(np.float32))
+    noise_only = 1.0 / variance if options.noise_weights else np.ones_like(variance)
+    noise_only /= np.maximum(noise_only.mean(-1, keepdims=True), 1e-300)
+    return RobustFit(fit, white, robust.astype(np.float32), noise, whiten(data, kept), kept.astype(np.float32),
+                     noise_only.astype(np.float32))

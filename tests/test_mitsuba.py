@@ -324,6 +324,7 @@ def test_sample_weights_finite_and_unbiased(incidence_deg):
 def maps_dir(tmp_path_factory):
     folder = tmp_path_factory.mktemp("maps") / "maps"
     maps = synth.synthesize("tilted", 5, 24, 16)
+    maps.extra.pop("normal", None)          # a flat sample: the export applies a normal map where there is one
     formats.write_maps(maps, folder)
     return folder
 
@@ -423,3 +424,27 @@ def test_import_fitter_does_not_import_mitsuba():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          cwd=Path(__file__).resolve().parents[1])
     assert out.returncode == 0, out.stderr
+
+
+def test_exported_normal_map_matches_numpy_relief_renderer(tmp_path):
+    """Maps with a normal map (issue 17: the fitter's normal.exr, (n + 1) / 2 tangent space): the
+    export wraps the BSDF in Mitsuba's normalmap, and its render equals the NumPy simulator's
+    relief shading (fitter.sim.relief: the same frame) under the same light."""
+    from fitter.sim import relief
+    mi_ = wm.use_variant()
+    maps = synth.synthesize("tilted", 5, 24, 16)
+    assert "normal" in maps.extra and not np.all(maps.extra["normal"] == np.float32([0.5, 0.5, 1.0]))
+    folder = tmp_path / "maps"
+    formats.write_maps(maps, folder)
+    maps = formats.load_maps(folder)
+    position = [0.12, 0.05, 0.17]
+    scene = wm.export_scene(folder, tmp_path / "scene", spp=4, light=_point_light(position), environment=0.0,
+                            texture_filter="nearest")
+    assert 'type="normalmap"' in scene.read_text()
+    image = wm.render_array(tmp_path / "scene", spp=4, variant=mi_.variant())
+    light = formats.Light("x", position_m=np.array(position), intensity=np.full(3, 0.01))
+    ref = simulate.render_light(maps, light, {"type": "orthographic"}, surface=relief.Relief(normals=True))
+    flat = simulate.render_light(maps, light, {"type": "orthographic"})
+    rel = np.abs(image - ref) / np.maximum(ref, 1e-3 * ref.max())
+    assert float(np.mean(rel)) < 0.01, float(np.mean(rel))
+    assert float(np.mean(np.abs(flat - ref) / np.maximum(ref, 1e-3 * ref.max()))) > 0.02   # the normals show

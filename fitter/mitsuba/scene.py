@@ -82,6 +82,12 @@ def _bsdf_xml(bsdf_id, map_files, ior, coat_roughness, coat_weight, texture_filt
     lines.append(f'    <float name="coat_roughness" value="{float(coat_roughness):.9g}"/>')
     lines.append(f'    <float name="coat_weight" value="{float(coat_weight):.9g}"/>')
     lines.append("</bsdf>")
+    if "normal" in map_files:
+        # The maps' normal map (docs/spec.md section 4: (n + 1) / 2, tangent space, OpenGL): Mitsuba's
+        # normalmap takes its frame as the maps do (s = +U projected, t = n x s).
+        lines = ([f'<bsdf type="normalmap" id="{bsdf_id}">',
+                  "    " + _texture_xml("normalmap", map_files["normal"], texture_filter)]
+                 + ["    " + line.replace(f' id="{bsdf_id}"', "") for line in lines] + ["</bsdf>"])
     return "\n    ".join(lines)
 
 
@@ -142,15 +148,25 @@ def _copy_maps(maps_dir, staging):
     """Check the maps folder (raises FormatError naming the file) and copy its four EXRs."""
     maps = formats.load_maps(maps_dir)
     # maps_dir may be the folder or its maps.json, as for every other command.
-    json_path, _, sources = formats.map_paths(maps_dir)
+    json_path, doc, sources = formats.map_paths(maps_dir)
     target = staging / MAPS_SUBDIR
     target.mkdir()
     files = {}
     for name in formats.MAP_NAMES:
         shutil.copyfile(sources[name], target / f"{name}.exr")
         files[name] = f"{MAPS_SUBDIR}/{name}.exr"
+    normal = doc.get("maps", {}).get("normal")
+    if normal is not None and (json_path.parent / str(normal)).is_file() and not _flat(maps):
+        shutil.copyfile(json_path.parent / str(normal), target / "normal.exr")
+        files["normal"] = f"{MAPS_SUBDIR}/normal.exr"
     shutil.copyfile(json_path, target / "maps.json")
     return maps, files
+
+
+def _flat(maps):
+    """True where the maps have no normal map or a flat one ((0.5, 0.5, 1) everywhere)."""
+    rgb = maps.extra.get("normal")
+    return rgb is None or bool(np.all(np.asarray(rgb) == np.float32([0.5, 0.5, 1.0])))
 
 
 def _write_scene_xml(path, shapes_xml, bsdf_xml, camera_xml, lights_xml, max_depth):

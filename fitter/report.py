@@ -167,7 +167,8 @@ def _decisions(maps_dir):
         out.append(f"<p>Weights: {html.escape(robust['weights'])}; noise {html.escape(robust['noise_model'])} "
                    f"(mean relative {robust['noise_relative_mean']:.4f}); {100 * robust['dropped_share']:.2f}% of the "
                    f"samples dropped, in {100 * robust['pixels_with_dropped_share']:.1f}% of the pixels "
-                   f"(map <code>dropped_samples</code>).</p>")
+                   f"(map <code>dropped_samples</code>); lights dropped (zero weight in over half the pixels): "
+                   f"{', '.join(str(k) for k in robust.get('lights_dropped', [])) or 'none'}.</p>")
     return out
 
 

@@ -195,11 +195,8 @@ def trimmed_lambertian(signal, wi, dark=0.2, bright=0.05):
     grey = signal.mean(-1) * wi[..., 2]
     normal, _ = fitting.lambertian_normals(grey, wi, dark=dark, bright=bright)
     # The albedo per channel by least squares over the same samples, at the normal.
-    pixels, n = grey.shape
-    order = np.argsort(grey, axis=-1)
-    rank = np.empty_like(order)
-    np.put_along_axis(rank, order, np.arange(n)[None].repeat(pixels, 0), axis=-1)
-    keep = (rank >= int(dark * n)) & (rank < n - int(bright * n))
+    pixels = grey.shape[0]
+    keep = fitting.normals.trimmed(grey, dark, bright)
     shade = np.maximum(np.einsum("pnj,pj->pn", np.broadcast_to(wi, (pixels,) + wi.shape[1:]), normal), 0.0) / np.pi
     x = np.where(keep, shade, 0.0)
     y = signal * wi[..., 2:3]

@@ -96,16 +96,22 @@ def local_geometry(wi, wo, normal, ior, cosine_ratio):
                                                           "t_io": t_io.astype(np.float32)})
 
 
+def trimmed(values, dark=0.2, bright=0.05):
+    """(P, n) bool: each row's samples but its darkest ``dark`` and brightest ``bright`` share."""
+    pixels, n = values.shape
+    order = np.argsort(values, axis=-1)
+    rank = np.empty_like(order)
+    np.put_along_axis(rank, order, np.arange(n)[None].repeat(pixels, 0), axis=-1)
+    return (rank >= int(dark * n)) & (rank < n - int(bright * n))
+
+
 def lambertian_normals(grey, wi, weights=None, dark=0.2, bright=0.05):
     """Trimmed Lambertian photometric stereo: (normals (P, 3), albedo-like scale (P,)) from the
     radiance-like grey (P, n) = signal * wi_z under flat-frame directions wi (P or 1, n, 3). Each
     pixel's darkest ``dark`` and brightest ``bright`` share of samples are dropped (shadows,
     highlights), and ``weights`` (P, n) if given multiply the rest."""
-    pixels, n = grey.shape
-    order = np.argsort(grey, axis=-1)
-    rank = np.empty_like(order)
-    np.put_along_axis(rank, order, np.arange(n)[None].repeat(pixels, 0), axis=-1)
-    keep = ((rank >= int(dark * n)) & (rank < n - int(bright * n))).astype(np.float64)
+    pixels = grey.shape[0]
+    keep = trimmed(grey, dark, bright).astype(np.float64)
     if weights is not None:
         keep = keep * weights
     light = np.broadcast_to(wi, (pixels,) + wi.shape[1:]).astype(np.float64)
@@ -121,11 +127,8 @@ def lambertian_normals(grey, wi, weights=None, dark=0.2, bright=0.05):
 def significant_lambert(lambert, wi, normal, penalty=1.0, dark=0.2, bright=0.05):
     """Photometric-stereo normals (P, 3) kept where they beat the flat normal on the trimmed
     Lambertian samples (BIC, 2 extra unknowns), else flat."""
-    pixels, n = lambert.shape
-    order = np.argsort(lambert, axis=-1)
-    rank = np.empty_like(order)
-    np.put_along_axis(rank, order, np.arange(n)[None].repeat(pixels, 0), axis=-1)
-    keep = (rank >= int(dark * n)) & (rank < n - int(bright * n))
+    pixels = lambert.shape[0]
+    keep = trimmed(lambert, dark, bright)
     light = np.broadcast_to(wi, (pixels,) + wi.shape[1:])
     y = np.where(keep, lambert, 0.0).astype(np.float64)
 

@@ -52,12 +52,12 @@ def solve_colours(signal, diffuse_basis, fiber_basis, energy=None, ridge=1e-4, m
     ff = _dot_rows(fiber_basis, fiber_basis, pixels)[:, None] + ridge * dd + 1e-30
     df = _dot_rows(d, fiber_basis, pixels)[:, None]
     fy = _project(fiber_basis, signal)
-    det = np.maximum(dd * ff - df * df, 1e-12 * dd * ff)
+    det = np.maximum(dd * ff - df * df, 1e-12 * dd * ff) + 1e-300     # + : a pixel with no weight left
     k_d = (ff * dy - df * fy) / det
     k_f = (dd * fy - df * dy) / det
     only_f = k_d < 0
     only_d = k_f < 0
-    k_d = np.where(only_f, 0.0, np.where(only_d, dy / dd, k_d))
+    k_d = np.where(only_f, 0.0, np.where(only_d, dy / np.maximum(dd, 1e-300), k_d))
     k_f = np.where(only_d, 0.0, np.where(only_f, fy / ff, k_f))
     k_d, k_f = np.maximum(k_d, 0.0), np.maximum(k_f, 0.0)
     # |y - k_d d - k_f f|^2 from the moments, without forming the prediction.

@@ -368,7 +368,8 @@ def band_maps(band, shape):
             "fiber_direction": axis.reshape(shape + (3,)).astype(np.float32),
             "highlight_width": width.reshape(shape).astype(np.float32),
             "fit_case": band.fit_case.reshape(shape).astype(np.float32),
-            "dropped_samples": band.dropped.reshape(shape).astype(np.float32),
+            "dropped_samples": (np.zeros(len(none)) if band.dropped is None else band.dropped).reshape(shape).astype(
+                np.float32),
             "normal": (np.float32(0.5) * (np.tile(np.float32(FLAT), (len(none), 1)) if band.normal is None
                                           else band.normal) + np.float32(0.5)).reshape(shape + (3,)).astype(np.float32),
             "fit_error": band.fit_error.reshape(shape)}

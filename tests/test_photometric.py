@@ -10,6 +10,7 @@ from helpers import run_fit, simulate_capture
 from fitter.sim import synth
 
 NONE_AXIS = np.array(fitting.NO_FIBER_AXIS)
+FORMAT = "jpg"
 
 
 def test_isotropic_capture_is_diffuse_with_no_fiber(tmp_path):
@@ -164,3 +165,30 @@ def test_dome_with_scattered_elevations_is_fitted(tmp_path):
     assert np.mean(maps.extra["fit_case"] == fitting.FIT_DIFFUSE) >= 0.95
     fitted = evaluate.surface_normals(maps)
     assert fitted is not None and np.median(np.degrees(np.arccos(np.clip(np.sum(fitted * n, -1), -1, 1)))) < 1.0
+
+
+def test_jpeg_photographs_of_an_isotropic_relief(tmp_path):
+    """8-bit sRGB JPEG photographs (quality 90, one exposure) of an isotropic relief with cast
+    shadows under two rings: the fit reads them as they come, finds the normals (median < 2 deg)
+    and calls >= 90% of the pixels diffuse with k_f = 0 (measured 93%; with the BIC counting 3
+    independent channels per light, as for EXR or PNG, 66%: JPEG's YCbCr ties them)."""
+    import sys
+    from pathlib import Path
+    sys.path.insert(0, str(Path(__file__).resolve().parent / "bench"))
+    import photometric as bench
+    from fitter import formats
+    from fitter.sim import camera, relief, rig, simulate
+    truth = bench.stone(24, 2e-5)
+    simulate.simulate(truth, rig.Rig(rings=bench.rings([30, 60], 36), width=24, height=24, pixel_pitch_m=2e-5,
+                                     values="radiance"),
+                      simulate.Noise(relative=0.01, seed=2), tmp_path / "cap", dtype="float",
+                      photography=camera.Photography(brackets=1, image_format=FORMAT, jpeg_quality=90),
+                      surface=relief.Relief(True, True, 1.0))
+    assert formats.load_capture(tmp_path / "cap").lights[0].sources[0][0].endswith("." + FORMAT)
+    maps, _ = run_fit(tmp_path / "cap")
+    true_n = evaluate.surface_normals(formats.load_maps(tmp_path / "cap" / "truth"))
+    fitted = evaluate.surface_normals(maps)
+    error = np.degrees(np.arccos(np.clip(np.sum(fitted * true_n, -1), -1, 1)))
+    assert np.median(error) < 2.0, np.median(error)
+    assert np.mean(maps.extra["fit_case"] == fitting.FIT_DIFFUSE) >= 0.9
+    assert np.mean(maps.fiber_color.max(-1) == 0) >= 0.9

@@ -70,7 +70,7 @@ def fit_band(signal, geom, ior, rings, options, width=None, radiance=False):
                                          options.normal_iterations, frame=flat)
     better = other_rss < best_rss
     best, best_rss = np.where(better[:, None], other, best), np.where(better, other_rss, best_rss)
-    normal = significant_normals(best, best_rss, rss_flat, 3 * signal.shape[1], options.selection_penalty)
+    normal = significant_normals(best, best_rss, rss_flat, _samples(signal, options), options.selection_penalty)
     tilted = np.flatnonzero(np.any(normal != FLAT, -1))
     if tilted.size == 0:
         first.normal = flat.astype(np.float32)
@@ -128,7 +128,7 @@ def _select_with_normals(result, signal, weights, wi, wo, stereo, ior, options):
     n_iso = np.where(better[:, None], fits[1][0], fits[0][0])
     rss_iso = np.where(better, fits[1][1], fits[0][1])
     k_iso = np.where(better[:, None], fits[1][3], fits[0][3])
-    samples = 3 * signal.shape[1]
+    samples = _samples(signal, options)
     lose = delta_bic(rss_iso, rss_lobe, samples, np.einsum("pnc,pn->p", y * y, w), options.selection_penalty) <= 0
     gone = fibrous[lose]
     result.fiber_color[gone] = 0.0
@@ -154,6 +154,11 @@ def _coat_in_frame(signal, flat, local, normal, ior, options):
                                                                           wo_l.astype(np.float32), ior, options) * ratio
     return signal + change[..., None].astype(np.float32), coat_reflection(wi_l.astype(np.float32), wo_l.astype(
         np.float32), ior, options) * ratio
+
+
+def _samples(signal, options):
+    """N of the BIC (select.py): lights times the channels whose noise is independent."""
+    return (options.selection_channels or 3) * signal.shape[1]
 
 
 def _off_coat(coat, signal, share=0.05):
@@ -241,7 +246,7 @@ def _fit_in_frame(signal, geom, coat, ior, rings, options, width=None, start=Non
     rejected = np.zeros(signal.shape[0], bool)
     if options.select_lobe:
         had_lobe = k_f.max(-1) > 0
-        k_d, k_f, rss, significant = select_lobe(k_d, k_f, rss, energy, moments, 3 * signal.shape[1],
+        k_d, k_f, rss, significant = select_lobe(k_d, k_f, rss, energy, moments, _samples(signal, options),
                                                  options.selection_penalty)
         rejected = had_lobe & ~significant
     fit_case, fit_error = classify(grey, k_f, fiber_basis, psi_h, rss)

@@ -53,6 +53,9 @@ class FitOptions:
     # significant; selection_penalty scales the BIC's charge for the lobe's six extra unknowns.
     select_lobe: bool = True
     selection_penalty: float = 1.0
+    # Independent samples per light for the BIC: 3 (channels with their own noise: raw, EXR, PNG);
+    # 1 where JPEG's YCbCr coding ties the channels' errors; None: 1 for JPEG photographs, else 3.
+    selection_channels: int | None = None
     # Robust weights (issue 17, fitting/weights.py, fitting/robust.py): this many reweighted refits;
     # noise_weights: each sample also by its expected noise (estimated from the band's residuals).
     robust_iterations: int = 3

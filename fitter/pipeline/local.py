@@ -4,6 +4,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import time
 
 from .. import formats
@@ -13,6 +14,15 @@ from ..progress import null_progress
 from . import sinks, workers as workers_module
 from .options import RunOptions
 from .rows import check_capture, fit_rows
+
+
+def resolved_options(capture, options):
+    """``options`` with what depends on the capture filled in: ``selection_channels`` 1 where the
+    photographs are JPEG (their channels' errors are tied), else 3."""
+    if options.selection_channels is not None:
+        return options
+    jpeg = any(str(file).lower().endswith((".jpg", ".jpeg")) for light in capture.lights for file, _ in light.sources)
+    return dataclasses.replace(options, selection_channels=1 if jpeg else 3)
 
 
 def fit_capture(capture_dir, maps_dir=None, options=None, progress=null_progress, keep_maps=True, force=False,
@@ -33,6 +43,7 @@ def fit_capture(capture_dir, maps_dir=None, options=None, progress=null_progress
     capture = capture_dir if isinstance(capture_dir, formats.Capture) else formats.load_capture(capture_dir)
     if maps_dir is not None:
         formats.check_output_folder(maps_dir, capture.input_paths(), force)
+    options = resolved_options(capture, options)
     rings = prepare_rings(capture)
     workers = workers_module.worker_count(capture, run_options)
     check_capture(capture, run_options, workers, keep_maps or maps_dir is None)

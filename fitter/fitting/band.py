@@ -59,7 +59,8 @@ def fit_band(signal, geom, ior, rings, options, width=None, radiance=False):
     # The flat fit first (the ideal case's), then the normal jointly with its lobe: Gauss-Newton on
     # the normal from the flat one and from trimmed Lambertian photometric stereo, the fiber axis held
     # in the sample frame and the colours solved; the better is kept where it beats flat (BIC).
-    first, (weights, _) = _fit_in_frame(signal, geom, coat, ior, rings, options, width, keep_weights=True)
+    first, (weights, _) = _fit_in_frame(signal, geom, coat, ior, rings, options, width, keep_weights=True,
+                                        refine_all=True)
     params = np.stack([first.azimuth, first.elevation, first.log_beta], -1)
     # Trimmed Lambertian photometric stereo for the second start (radiance-like: times wi_z, over T T).
     lambert = grey_signal(signal) * wi[..., 2] / np.maximum(geom.transmittance(ior), 1e-6)
@@ -88,7 +89,8 @@ def fit_band(signal, geom, ior, rings, options, width=None, radiance=False):
         local = local_geometry(wi_t, sub.wo, n_t, ior, True)
         signal_l, coat_l = _coat_in_frame(signal_t, sub, local, n_t, ior, options)
         again, (_, weights_t) = _fit_in_frame(signal_l, local, coat_l, ior, rings, options, None, start=start,
-                                              irls_steps=first.irls_steps[tilted], keep_weights=True)
+                                              irls_steps=first.irls_steps[tilted], keep_weights=True,
+                                              refine_all=True)
         start = np.stack([again.azimuth, again.elevation, again.log_beta], -1)
         if round_ + 1 < options.normal_rounds:
             weights_t = weights_t * _off_coat(coat_l, signal_l)
@@ -177,12 +179,13 @@ def _frames(normal):
 
 
 def _fit_in_frame(signal, geom, coat, ior, rings, options, width=None, start=None, irls_steps=None,
-                  keep_weights=False):
+                  keep_weights=False, refine_all=False):
     """:func:`fit_band` in the frames of ``geom`` (flat, or each pixel's shading frame). ``start``
     (P, 3): fit from these (azimuth, elevation, log width) with no search (colours, refinement,
     robust weights, selection only). ``keep_weights``: also return the samples' weights (P, n): those of
     the robust fit and those of the expected noise with this frame's cast shadows left out.
-    ``coat`` (P or 1, n) or None: the coat taken off the signal (its noise counts in the weights)."""
+    ``coat`` (P or 1, n) or None: the coat taken off the signal (its noise counts in the weights).
+    ``refine_all``: the robust refits refine every pixel (robust.robust_refit)."""
     s_in, s_out = geom.refracted(ior)
     t_io = geom.transmittance(ior).astype(np.float32, copy=False)    # (P or 1, n)
     diffuse_basis = t_io * np.float32(1.0 / np.pi)
@@ -231,7 +234,7 @@ def _fit_in_frame(signal, geom, coat, ior, rings, options, width=None, start=Non
             signal, energy, t_io, diffuse_basis = plain.signal, plain.energy, plain.t_io, plain.diffuse_basis
             grey = grey_signal(signal)
         robust = robust_refit(BandData(signal, energy, s_in, s_out, t_io, diffuse_basis, coat),
-                              LobeFit(params, k_d, k_f, rss, lobe, psi_h, refine_steps), ior, options)
+                              LobeFit(params, k_d, k_f, rss, lobe, psi_h, refine_steps), ior, options, refine_all)
         fitted = robust.fit
         params, k_d, k_f, rss = fitted.params, fitted.k_d, fitted.k_f, fitted.rss
         refine_steps, lobe, psi_h = fitted.steps, fitted.lobe, fitted.psi_h

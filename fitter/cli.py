@@ -142,7 +142,7 @@ def fit_options(args):
     run = pipeline.RunOptions(chunk_pixels=args.chunk_pixels, threads=args.threads, processes=args.processes)
     if args.fast:
         return fitting.thesis_options(), run
-    return fitting.FitOptions(refine_iterations=args.iterations), run
+    return fitting.FitOptions(refine_iterations=args.iterations, estimate_gains=args.estimate_gains), run
 
 
 def cmd_fit(args):
@@ -358,6 +358,8 @@ def build_parser():
     p.add_argument("-o", "--output", required=True, help="maps folder to write")
     p.add_argument("--fast", action="store_true", help="the thesis method alone (no model refinement)")
     p.add_argument("--iterations", type=int, default=8, help="Levenberg-Marquardt iterations (default 8)")
+    p.add_argument("--estimate-gains", action="store_true",
+                   help="estimate each light's intensity from the data (dome LEDs differ, no white target)")
     p.add_argument("--chunk-pixels", type=int, default=8192, help="pixels per row band (bounds memory)")
     p.add_argument("--threads", type=int, default=0, help="threads fitting bands in one process (default: up to 2)")
     p.add_argument("--processes", type=int, default=0,

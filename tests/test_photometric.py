@@ -192,3 +192,26 @@ def test_jpeg_photographs_of_an_isotropic_relief(tmp_path):
     assert np.median(error) < 2.0, np.median(error)
     assert np.mean(maps.extra["fit_case"] == fitting.FIT_DIFFUSE) >= 0.9
     assert np.mean(maps.fiber_color.max(-1) == 0) >= 0.9
+
+
+def test_light_intensities_estimated_from_the_data(tmp_path):
+    """Dome LEDs that differ by 10% from what capture.json says (the simulator's led_error), no
+    white target: estimate_gains recovers each light's factor (correlation > 0.9 with the truth)
+    and the isotropic relief fits better (lower median fit error) than with the nominal values."""
+    import sys
+    from pathlib import Path
+    sys.path.insert(0, str(Path(__file__).resolve().parent / "bench"))
+    import photometric as bench
+    from fitter.sim import relief, rig, simulate
+    noise = simulate.Noise(relative=0.01, led_error=0.1, seed=3)
+    truth = bench.stone(20, 2e-5)
+    the_rig = rig.Rig(rings=bench.rings([30, 60], 30), width=20, height=20, pixel_pitch_m=2e-5, values="radiance")
+    simulate.simulate(truth, the_rig, noise, tmp_path / "cap", dtype="float", surface=relief.Relief(True, False, 1.0))
+    rng = np.random.default_rng(noise.seed + simulate.NOISE_SEED_OFFSET)
+    factor = simulate._led_factor(noise, 60, rng)
+    nominal_maps, nominal = run_fit(tmp_path / "cap")
+    maps, report = run_fit(tmp_path / "cap", estimate_gains=True)
+    gains = np.array(report["light_gains"]["gains"])
+    assert gains.shape == (60, 3)
+    assert min(np.corrcoef(gains[:, c], factor[:, c])[0, 1] for c in range(3)) > 0.9
+    assert report["fit_error_percentiles"]["p50"] < 0.8 * nominal["fit_error_percentiles"]["p50"]

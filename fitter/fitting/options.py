@@ -56,6 +56,10 @@ class FitOptions:
     # Independent samples per light for the BIC: 3 (channels with their own noise: raw, EXR, PNG);
     # 1 where JPEG's YCbCr coding ties the channels' errors; None: 1 for JPEG photographs, else 3.
     selection_channels: int | None = None
+    # Per-light intensity from the data (pipeline/gains.py): estimate_gains fits a sample of pixels
+    # first; light_gains (one per light, or None) divide each light's samples.
+    estimate_gains: bool = False
+    light_gains: tuple | None = None
     # Robust weights (issue 17, fitting/weights.py, fitting/robust.py): this many reweighted refits;
     # noise_weights: each sample also by its expected noise (estimated from the band's residuals).
     robust_iterations: int = 3

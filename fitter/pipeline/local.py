@@ -11,7 +11,7 @@ from .. import formats
 from ..fitting.options import FitOptions
 from ..fitting.rings import prepare_rings
 from ..progress import null_progress
-from . import sinks, workers as workers_module
+from . import gains, sinks, workers as workers_module
 from .options import RunOptions
 from .rows import check_capture, fit_rows
 
@@ -47,6 +47,7 @@ def fit_capture(capture_dir, maps_dir=None, options=None, progress=null_progress
     rings = prepare_rings(capture)
     workers = workers_module.worker_count(capture, run_options)
     check_capture(capture, run_options, workers, keep_maps or maps_dir is None)
+    options = gains.with_gains(capture, options, rings)
 
     def run(sink):
         if workers > 1:

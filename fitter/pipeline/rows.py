@@ -97,6 +97,9 @@ def fit_rows(capture, row_begin, row_end, options=None, progress=null_progress, 
             geom, scale = band_geometry(capture, band_begin, band_end, scale=bands.values == "radiance")
         if scale is not None:
             np.divide(signal, np.maximum(scale, 1e-30), out=signal)       # this band's own buffer
+        if options.light_gains is not None:                                # pipeline/gains.py
+            gain = np.asarray(options.light_gains, np.float32)
+            signal /= gain[None] if gain.ndim == 2 else gain[None, :, None]
         if options.subtract_coat and smooth is not None:
             for c in range(3):
                 signal[..., c] -= coat

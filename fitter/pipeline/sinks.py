@@ -105,6 +105,9 @@ def build_report(capture, stats, options, ring_count, report_stats):
     report.update(report_stats.report())
     report["model_selection"] = model_selection_report(capture, stats, options)
     report["robust"] = robust_report(capture, stats, options)
+    if options.light_gains is not None:
+        report["light_gains"] = {"source": "estimated from the data" if options.estimate_gains else "given",
+                                 "gains": np.round(np.asarray(options.light_gains, float), 5).tolist()}
     report.update(stats.get("report_extra", {}))
     report["warnings"] = report.get("warnings", []) + signal_warnings(capture, stats)
     return report

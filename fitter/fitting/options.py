@@ -23,6 +23,12 @@ BETA_RANGE = (0.01, 0.6)
 ELEVATION_LIMIT = math.radians(80.0)
 
 
+# The maps' "none" value of a pixel with no fiber (docs/spec.md section 4): the normal itself as the
+# axis (never a fitted axis: fits stay within ELEVATION_LIMIT of the plane) and a placeholder width.
+NO_FIBER_AXIS = (0.0, 0.0, 1.0)
+NO_FIBER_WIDTH = 0.2
+
+
 @dataclasses.dataclass
 class FitOptions:
     refine_iterations: int = 8        # 0 = the thesis method alone (--fast)
@@ -42,6 +48,28 @@ class FitOptions:
     pool_gate_deg: float = 6.0        # ... of the neighbours within this angle of the pixel's axis
     pool_tolerance: float = 2.0       # ... kept where the residual grows by under this many noise spreads
     fill_matte: bool = True           # give matte pixels the axis and width of their fibrous neighbours
+    fill_share: float = 0.2           # ... where they make at least this share of the nearest window (matte.py)
+    # Model selection (issue 17, fitting/select.py): a lobe is kept only where the BIC says it is
+    # significant; selection_penalty scales the BIC's charge for the lobe's six extra unknowns.
+    select_lobe: bool = True
+    selection_penalty: float = 1.0
+    # Independent samples per light for the BIC: 3 (channels with their own noise: raw, EXR, PNG);
+    # 1 where JPEG's YCbCr coding ties the channels' errors; None: 1 for JPEG photographs, else 3.
+    selection_channels: int | None = None
+    # Per-light intensity from the data (pipeline/gains.py): estimate_gains fits a sample of pixels
+    # first; light_gains (one per light, or None) divide each light's samples.
+    estimate_gains: bool = False
+    light_gains: tuple | None = None
+    # Robust weights (issue 17, fitting/weights.py, fitting/robust.py): this many reweighted refits;
+    # noise_weights: each sample also by its expected noise (estimated from the band's residuals).
+    robust_iterations: int = 3
+    noise_weights: bool = True
+    # A normal per pixel (issue 17, fitting/normals.py), radiance captures only: photometric stereo,
+    # then this many Gauss-Newton steps on the normal with the lobe held, kept where the BIC says so.
+    fit_normals: bool = True
+    normal_iterations: int = 4
+    normal_rounds: int = 2            # fits in the shading frame, each after the normal's refinement
+    shadow_ratio: float = 0.5         # samples under this share of the pixel's diffuse level: cast shadows
     subtract_coat: bool = True        # remove the (tiny) GGX coat before fitting
     coat_roughness: float = model.DEFAULT_COAT_ROUGHNESS
     coat_weight: float = model.DEFAULT_COAT_WEIGHT

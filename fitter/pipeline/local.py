@@ -4,15 +4,25 @@
 
 from __future__ import annotations
 
+import dataclasses
 import time
 
 from .. import formats
 from ..fitting.options import FitOptions
 from ..fitting.rings import prepare_rings
 from ..progress import null_progress
-from . import sinks, workers as workers_module
+from . import gains, sinks, workers as workers_module
 from .options import RunOptions
 from .rows import check_capture, fit_rows
+
+
+def resolved_options(capture, options):
+    """``options`` with what depends on the capture filled in: ``selection_channels`` 1 where the
+    photographs are JPEG (their channels' errors are tied), else 3."""
+    if options.selection_channels is not None:
+        return options
+    jpeg = any(str(file).lower().endswith((".jpg", ".jpeg")) for light in capture.lights for file, _ in light.sources)
+    return dataclasses.replace(options, selection_channels=1 if jpeg else 3)
 
 
 def fit_capture(capture_dir, maps_dir=None, options=None, progress=null_progress, keep_maps=True, force=False,
@@ -33,9 +43,11 @@ def fit_capture(capture_dir, maps_dir=None, options=None, progress=null_progress
     capture = capture_dir if isinstance(capture_dir, formats.Capture) else formats.load_capture(capture_dir)
     if maps_dir is not None:
         formats.check_output_folder(maps_dir, capture.input_paths(), force)
+    options = resolved_options(capture, options)
     rings = prepare_rings(capture)
     workers = workers_module.worker_count(capture, run_options)
     check_capture(capture, run_options, workers, keep_maps or maps_dir is None)
+    options = gains.with_gains(capture, options, rings)
 
     def run(sink):
         if workers > 1:

@@ -70,6 +70,7 @@ def comparison(size=32, presets=PRESETS, noises=NOISES, blackbox_pixels=24, seed
     with tempfile.TemporaryDirectory(prefix="woodscan-compare-") as workdir:
         for preset in presets:
             truth = synth.synthesize(preset, seed, size, size)
+            truth = simulate.shaded_truth(truth)                 # simulated flat: no normal map
             pixels = size * size
             fiber = np.flatnonzero(truth.fiber_color.mean(-1).reshape(-1) > 0)
             rng = np.random.default_rng(seed)
@@ -159,6 +160,7 @@ def rig_study(size=40, presets=("oak", "tilted"), noise=0.02, seed=0, sweeps=Non
     with tempfile.TemporaryDirectory(prefix="woodscan-rig-") as workdir:
         for preset in presets:
             truth = synth.synthesize(preset, seed, size, size)
+            truth = simulate.shaded_truth(truth)                 # simulated flat: no normal map
             for variable, values in sweeps.items():
                 for value in values:
                     leds, incidence, case_noise, error_mm, layout = 100, 60.0, noise, 0.0, [(100, 60)]
@@ -208,6 +210,7 @@ def cluster_study(sizes=(64, 128), presets=("oak", "maple"), noises=(0.0, 0.02),
         for size in sizes:
             for preset in presets:
                 truth = synth.synthesize(preset, seed, size, size)
+                truth = simulate.shaded_truth(truth)                 # simulated flat: no normal map
                 for noise in noises:
                     capture = _simulate(truth, rig.Rig(width=size, height=size, seed=seed), noise,
                                         Path(workdir) / f"{preset}_{size}_{noise}")

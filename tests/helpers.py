@@ -11,7 +11,7 @@ def simulate_capture(folder, preset="oak", size=40, noise=0.02, seed=0, **rig_op
     maps = synth.synthesize(preset, seed, size, size, rig_options.pop("pixel_pitch_m", 1e-5))
     the_rig = rig.Rig(width=size, height=size, pixel_pitch_m=maps.pixel_pitch_m, seed=seed, **rig_options)
     simulate.simulate(maps, the_rig, simulate.Noise(relative=noise, seed=seed), folder, dtype="float")
-    return maps
+    return simulate.shaded_truth(maps)
 
 
 def errors(fitted, truth):

@@ -133,10 +133,16 @@ def test_presets_keep_their_names_and_physical_defaults():
     assert np.median(elevation_deg(steep.fiber_direction)) > 10
 
 
-def test_the_simulators_truth_carries_height_and_normal(tmp_path):
-    from fitter.sim import rig, simulate
+def test_the_simulators_truth_carries_height_and_the_normal_it_was_shaded_with(tmp_path):
+    """Shaded flat, the truth has the height but no normal map (a maps folder's normal says the frame
+    its fiber axes are in); shaded with the relief, it has the preset's normal map."""
+    from fitter.sim import relief, rig, simulate
     maps = synth.synthesize("oak_quartered", 0, 24, 16, 1e-4)
     simulate.simulate(maps, rig.Rig(width=24, height=16), simulate.Noise(), tmp_path / "cap")
     truth = formats.load_maps(tmp_path / "cap" / "truth")
     np.testing.assert_allclose(truth.extra["height"], maps.extra["height"], atol=1e-12)
+    assert "normal" not in truth.extra
+    simulate.simulate(maps, rig.Rig(width=24, height=16), simulate.Noise(), tmp_path / "relief",
+                      surface=relief.Relief(normals=True, shadows=False))
+    truth = formats.load_maps(tmp_path / "relief" / "truth")
     np.testing.assert_allclose(truth.extra["normal"], maps.extra["normal"], atol=1e-6)

@@ -193,16 +193,27 @@ def simulate_lights(maps, lights, camera, values="radiance", noise=None, folder=
                   full_scale, inputs, force)
 
 
+def shaded_truth(maps, surface=None):
+    """``maps`` as a capture shaded with ``surface`` (relief.Relief or None: flat) shows them: with
+    the normal map it was shaded with (made from the height if need be), or, shaded flat, with no
+    ``normal`` at all, for a maps folder's normal says the frame its other maps are in (spec
+    section 4) and a flat capture's fiber axes are in the sample's frame. The height stays."""
+    if surface is not None and surface.normals:
+        if "normal" not in maps.extra:
+            normal = geometry.encode_normal(relief.surface_normals(maps, 0, maps.height))
+            maps = dataclasses.replace(maps, extra={**maps.extra, "normal": normal})
+        return maps
+    if "normal" in maps.extra:
+        maps = dataclasses.replace(maps, extra={k: v for k, v in maps.extra.items() if k != "normal"})
+    return maps
+
+
 def _relief_truth(maps, surface, extra):
     """(maps, extra) for a capture shaded with ``surface``: capture.json's ``simulated`` records it,
-    and truth carries the normal map the capture was shaded with (made from the height if need be)."""
-    if surface is None:
-        return maps, extra
-    extra = {**(extra or {}), "relief": dataclasses.asdict(surface)}
-    if "normal" not in maps.extra:
-        normal = geometry.encode_normal(relief.surface_normals(maps, 0, maps.height))
-        maps = dataclasses.replace(maps, extra={**maps.extra, "normal": normal})
-    return maps, extra
+    and truth is :func:`shaded_truth`."""
+    if surface is not None:
+        extra = {**(extra or {}), "relief": dataclasses.asdict(surface)}
+    return shaded_truth(maps, surface), extra
 
 
 def write_capture(folder, maps, lights, camera, values, images, noise=None, progress=null_progress,

@@ -98,6 +98,7 @@ def run(cases, size, wood_size, noise, seed, workdir):
         else:                                                            # the regression rows' noise presets
             truth = synth.synthesize(synth.NOISE_PRESETS[preset] if isinstance(preset, str) else preset,
                                      seed, n, n, pitch)
+        truth = simulate.shaded_truth(truth)                     # simulated flat: no normal map
         capture = Path(workdir) / name.replace(" ", "_").replace(",", "").replace("+", "").replace("(", "").replace(")", "")
         simulate.simulate(truth, rig.Rig(width=n, height=n, pixel_pitch_m=truth.pixel_pitch_m, seed=seed, **rig_options),
                           simulate.Noise(relative=noise, seed=seed), capture, dtype="float")

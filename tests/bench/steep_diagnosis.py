@@ -138,6 +138,7 @@ def diagnose(folder, truth, noise):
 
 def run(size, seed, second_ring, work, noise=NOISE):
     truth = synth.synthesize(STEEP, seed, size, size, 1e-5)
+    truth = simulate.shaded_truth(truth)                 # simulated flat: no normal map
     rigs = {"100:60": [rig.Ring(count=100, incidence_deg=60)]}
     if second_ring:
         count, inc = second_ring.split(":")
@@ -159,6 +160,7 @@ def warning_shares(size, seed, work, noise=NOISE, degrees=22.0):
     for name, preset in (("tilted", synth.NOISE_PRESETS["tilted"]), ("steep 10-30", synth.NOISE_PRESETS["steep"]),
                          ("steep 22-28", STEEP)):
         truth = synth.synthesize(preset, seed, size, size, 1e-5)
+        truth = simulate.shaded_truth(truth)                 # simulated flat: no normal map
         folder = Path(work) / name.replace(" ", "_")
         simulate.simulate(truth, rig.Rig(width=size, height=size, seed=seed), simulate.Noise(relative=noise, seed=seed),
                           folder, dtype="float")

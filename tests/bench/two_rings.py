@@ -46,6 +46,7 @@ def main():
             angles, widths, elevations = [], [], []
             for seed in range(args.seeds):
                 truth = synth.synthesize(STEEP, seed, args.size, args.size)
+                truth = simulate.shaded_truth(truth)                 # simulated flat: no normal map
                 the_rig = rig.Rig(rings=[rig.Ring(**vars(r)) for r in rings], width=args.size, height=args.size, seed=seed)
                 folder = Path(tmp) / f"{len(results)}-{seed}"
                 simulate.simulate(truth, the_rig, simulate.Noise(relative=0.02, seed=seed), folder, dtype="float")

@@ -229,7 +229,12 @@ def _build_material(files, variant, name, ior, coat_roughness, coat_weight, fibe
     group_node.inputs["Coat Weight"].default_value = coat_weight
     group_node.inputs["Fiber Gain"].default_value = fiber_gain
     group_node.inputs["Diffuse Gain"].default_value = diffuse_gain
+    output.target = "CYCLES"
     tree.links.new(group_node.outputs["BSDF"], output.inputs["Surface"])
+    eevee_output = tree.nodes.new("ShaderNodeOutputMaterial")
+    eevee_output.target = "EEVEE"
+    eevee_output.location = (400, -200)
+    tree.links.new(group_node.outputs["EEVEE BSDF"], eevee_output.inputs["Surface"])
     return material
 
 

@@ -15,6 +15,9 @@ from .node_builder import NodeBuilder, Scalar
 NODE_GROUP_NAME = "Woodscan Wood BSDF"
 # Largest tilt (radians) of the fiber lobe's normal N' (the OSL's MaxTilt).
 MAX_TILT = 0.6
+# Angles (degrees from the normal) of the Toon BSDF segments that make the Cycles diffuse.
+TOON_NODES = (0, 20, 40, 55, 65, 75, 82, 90)
+VERSION = 6
 
 
 def _fresnel_t(x, eta):
@@ -105,13 +108,13 @@ def _new_socket(group, name, in_out, socket_type, default=None, min_value=None, 
 def build_node_group():
     """The node group "Woodscan Wood BSDF" (built once; later calls return it)."""
     group = bpy.data.node_groups.get(NODE_GROUP_NAME)
-    if group is not None and group.get("woodscan_version") == 5:
+    if group is not None and group.get("woodscan_version") == VERSION:
         return group
     if group is None:
         group = bpy.data.node_groups.new(NODE_GROUP_NAME, "ShaderNodeTree")
     group.nodes.clear()
     group.interface.clear()
-    group["woodscan_version"] = 5
+    group["woodscan_version"] = VERSION
     _new_socket(group, "Diffuse", "INPUT", "NodeSocketColor", (0.4, 0.25, 0.12, 1.0))
     _new_socket(group, "Fiber Color", "INPUT", "NodeSocketColor", (0.2, 0.14, 0.08, 1.0))
     _new_socket(group, "Fiber Direction", "INPUT", "NodeSocketVector", (1.0, 0.0, 0.0))
@@ -123,6 +126,7 @@ def build_node_group():
     _new_socket(group, "Diffuse Gain", "INPUT", "NodeSocketFloat", 1.0, 0.0, 100.0)
     _new_socket(group, "Nominal Incidence", "INPUT", "NodeSocketFloat", 60.0, 0.0, 89.0)
     _new_socket(group, "BSDF", "OUTPUT", "NodeSocketShader")
+    _new_socket(group, "EEVEE BSDF", "OUTPUT", "NodeSocketShader")  # diffuse with <T>: EEVEE has no Toon BSDF
 
     b = NodeBuilder(group)
     inputs = b.node("NodeGroupInput")
@@ -149,19 +153,42 @@ def build_node_group():
     # <T>: mean transmittance (quadratic fit in ior); T(wo) = 1 - Fresnel(view), from the clamped
     # cosine as in the OSL (the Fresnel node is not 0 where the shading normal faces away from the
     # view, at smooth-shaded silhouettes; it still tints the coat).
+    S = lambda value: Scalar(b, value)  # noqa: E731
     c2, c1, c0 = _mean_transmittance_fit()
     t_mean = b.add(b.mul(b.add(b.mul(eta, c2), c1), eta), c0)
     fresnel = b.node("ShaderNodeFresnel")
     b.link(eta, fresnel.inputs["IOR"])
     t_o = _fresnel_t(Scalar(b, wo_z), Scalar(b, eta)).v
 
+    # Diffuse for EEVEE: T(wi) replaced by its mean <T>.
     diffuse_bsdf = b.node("ShaderNodeBsdfDiffuse")
     diffuse_scale = b.mul(b.mul(src["Diffuse Gain"], t_mean), t_o)
     b.link(b.scale(src["Diffuse"], diffuse_scale), diffuse_bsdf.inputs["Color"])
+    # Diffuse for Cycles: T(wi) wi_z / pi from Toon BSDFs (a toon's eval is intensity(angle) / (2 pi
+    # (1 - cos(size + smooth))), intensity 1 inside size, linear to 0 over smooth, no cosine factor): one
+    # ramp per segment of TOON_NODES, weighted by the drop of F = T(cos) cos over the segment, so their sum
+    # is F piecewise linear in the angle (within 1.3% below 70 deg; above 1x the model up to 1.9x at 85 deg,
+    # where F is 0.02). The OSL uses diffuse_ramp, which SVM lacks.
+    angles = [math.radians(a) for a in TOON_NODES]
+    drops = [_fresnel_t(S(math.cos(a)), S(eta)) * math.cos(a) for a in angles[:-1]] + [0.0]
+    body_cycles = None
+    for j in range(len(angles) - 1):
+        toon = b.node("ShaderNodeBsdfToon", component="DIFFUSE")
+        toon.inputs["Size"].default_value = angles[j] / (math.pi / 2)
+        toon.inputs["Smooth"].default_value = (angles[j + 1] - angles[j]) / (math.pi / 2)
+        weight = (S(drops[j]) - drops[j + 1]) * (2.0 * (1.0 - math.cos(angles[j + 1])))
+        b.link(b.scale(src["Diffuse"], b.mul(b.mul(src["Diffuse Gain"], t_o), weight.v)), toon.inputs["Color"])
+        b.link(normal, toon.inputs["Normal"])
+        if body_cycles is None:
+            body_cycles = toon.outputs[0]
+        else:
+            add = b.node("ShaderNodeAddShader")
+            b.link(body_cycles, add.inputs[0])
+            b.link(toon.outputs[0], add.inputs[1])
+            body_cycles = add.outputs[0]
 
     # Fiber lobe: anisotropic Beckmann (Glossy BSDF), as woodscan_wood.osl (comments there),
     # in the (e, b, z) frame: e = fiber azimuth, b = N x e, z = N.
-    S = lambda value: Scalar(b, value)  # noqa: E731
     eta_s, beta_s, t_o_s = S(eta), S(beta), S(t_o)
     u_xy = (S(u_x) * u_x + S(u_y) * u_y).sqrt()
     u_zs = S(u_z)
@@ -279,11 +306,12 @@ def build_node_group():
     b.link(b.math("SQRT", b.math("MAXIMUM", src["Coat Roughness"], 0.0)), glossy.inputs["Roughness"])
     b.link(b.scale(b.combine(1.0, 1.0, 1.0), b.mul(src["Coat Weight"], fresnel.outputs[0])), glossy.inputs["Color"])
 
-    body = b.node("ShaderNodeAddShader")
-    b.link(diffuse_bsdf.outputs[0], body.inputs[0])
-    b.link(fiber.outputs[0], body.inputs[1])
-    total = b.node("ShaderNodeAddShader")
-    b.link(body.outputs[0], total.inputs[0])
-    b.link(glossy.outputs[0], total.inputs[1])
-    b.link(total.outputs[0], outputs.inputs["BSDF"])
+    for diffuse_out, out_name in ((body_cycles, "BSDF"), (diffuse_bsdf.outputs[0], "EEVEE BSDF")):
+        body = b.node("ShaderNodeAddShader")
+        b.link(diffuse_out, body.inputs[0])
+        b.link(fiber.outputs[0], body.inputs[1])
+        total = b.node("ShaderNodeAddShader")
+        b.link(body.outputs[0], total.inputs[0])
+        b.link(glossy.outputs[0], total.inputs[1])
+        b.link(total.outputs[0], outputs.inputs[out_name])
     return group

@@ -175,7 +175,7 @@ def area_light(position):
 
 def area_points(light_obj, grid=AREA_GRID):
     """The area light as grid x grid point lights: (position, intensity W/sr toward the origin)."""
-    rotation = light_obj.matrix_world.to_3x3()
+    rotation = light_obj.rotation_euler.to_matrix()  # not matrix_world: stale until the depsgraph updates
     normal = rotation @ Vector((0.0, 0.0, -1.0))
     centre = Vector(light_obj.location)
     radiance = AREA_POWER / (math.pi * AREA_SIZE ** 2)
@@ -191,12 +191,19 @@ def area_points(light_obj, grid=AREA_GRID):
 
 # --------------------------------------------------------------------------- renders
 
-def render_object(maps_dir, shape, variant, resolution, coat_weight, area_samples, work):
-    """{light name: (H, W) luminance} for one object and one variant (area lights only without coat)."""
+def render_object(maps_dir, shape, variant, resolution, coat_weight, area_samples, work, gains=(1.0, 1.0)):
+    """{light name: (H, W) luminance} for one object and one variant (area lights only without coat);
+    gains: (diffuse, fiber), to look at the terms apart."""
     bpy_support.clean_file()
     scene = bpy.context.scene
     wscene.setup_render(scene, resolution, resolution)
-    material = materials.make_material(maps_dir, variant, coat_weight=coat_weight)
+    if variant == "probe":
+        material = materials.make_material(maps_dir, variant, coat_weight=coat_weight)
+        script = next(n for n in material.node_tree.nodes if n.bl_idname == "ShaderNodeScript")
+        script.inputs["DiffuseGain"].default_value, script.inputs["FiberGain"].default_value = gains
+    else:
+        material = materials.make_material(maps_dir, variant, coat_weight=coat_weight, diffuse_gain=gains[0],
+                                           fiber_gain=gains[1])
     _, size = make_object(shape, material)
     camera(size)
     out = {}
@@ -233,29 +240,31 @@ def compare(probe, render):
     err = sum(float(np.sum((render[n] - probe[n]) ** 2)) for n in names)
     ref = sum(float(np.sum(probe[n] ** 2)) for n in names)
     brightest = max(float(np.quantile(probe[n], 0.999)) for n in names)
-    ratios, fireflies = {}, 0
+    ratios, fireflies = {}, {}
     for n in names:
         p999 = float(np.quantile(probe[n], 0.999))
         if p999 > 0.02 * brightest:
             ratios[n] = float(np.quantile(render[n], 0.999)) / p999
-        fireflies += int(np.sum((render[n] > 3.0 * probe[n]) & (render[n] > probe[n].max())))
+        count = int(np.sum((render[n] > 3.0 * probe[n]) & (render[n] > probe[n].max())))
+        if count:
+            fireflies[n] = count
     worst = max(ratios, key=ratios.get)
     return {"rel_rmse_vs_probe": math.sqrt(err / ref), "peak_ratio_vs_probe": ratios[worst],
-            "worst_light": worst, "firefly_pixels": fireflies}
+            "worst_light": worst, "firefly_pixels": sum(fireflies.values()), "firefly_lights": fireflies}
 
 
 def run(maps_dir, resolution=64, area_samples=64, shapes=SHAPES, coat_weights=(1.0, 0.0), variants=ARTIST,
-        work=None, log=print):
+        work=None, log=print, gains=(1.0, 1.0)):
     """Per variant: the worst figures over objects and coat settings, and the per-object detail."""
     results = {v: {} for v in variants}
     images = {}
     for coat in coat_weights:
         for shape in shapes:
-            probe = render_object(maps_dir, shape, "probe", resolution, coat, area_samples, work)
+            probe = render_object(maps_dir, shape, "probe", resolution, coat, area_samples, work, gains)
             images[(coat, shape, "probe")] = probe
             for variant in variants:
                 t0 = time.time()
-                rendered = render_object(maps_dir, shape, variant, resolution, coat, area_samples, work)
+                rendered = render_object(maps_dir, shape, variant, resolution, coat, area_samples, work, gains)
                 images[(coat, shape, variant)] = rendered
                 found = compare(probe, rendered)
                 found["seconds"] = round(time.time() - t0, 1)
@@ -301,6 +310,8 @@ def main(argv=None):
     parser.add_argument("--shapes", default=",".join(SHAPES))
     parser.add_argument("--variants", default=",".join(ARTIST))
     parser.add_argument("--coat-weights", default="1,0", help="coat weights to render with (the worst counts)")
+    parser.add_argument("--terms", default="all", choices=("all", "diffuse", "fiber"),
+                        help="render only the diffuse or the fiber term (with --coat-weights 0: the terms apart)")
     parser.add_argument("--picture", default=str(REPO / "out" / "bench" / "material_objects.png"))
     args = parser.parse_args(argv)
     started = time.time()
@@ -311,11 +322,13 @@ def main(argv=None):
                                             pixel_pitch_m=1e-3), maps_dir)
         summary, images = run(maps_dir, args.resolution, args.area_samples, args.shapes.split(","),
                               [float(c) for c in args.coat_weights.split(",")], args.variants.split(","),
-                              work=Path(tmp))
+                              work=Path(tmp), gains={"all": (1.0, 1.0), "diffuse": (1.0, 0.0),
+                                                     "fiber": (0.0, 1.0)}[args.terms])
     if args.picture and set(args.shapes.split(",")) == set(SHAPES):
         save_picture(images, Path(args.picture))
         print(f"picture: {args.picture}")
     summary["preset"] = args.preset
+    summary["terms"] = args.terms
     summary["resolution"] = args.resolution
     summary["seconds"] = round(time.time() - started, 1)
     print(json.dumps(summary))

@@ -12,8 +12,9 @@ Three variants, all reading the four maps of a maps folder:
 
 OSL script nodes are INTERNAL: the shader source lives in a text datablock
 saved inside the .blend, so a saved file renders without this repository.
-Texture paths in OSL string parameters are absolute; image datablocks of the
-node-group variant follow ``relative_paths`` / ``pack``.
+Both artist variants read the maps through Image Texture nodes (``shaders.texturing``): image
+datablocks that follow ``relative_paths`` / ``pack``; only the probe's texture paths are OSL
+strings (absolute).
 
 Design and measured fidelity: docs/shaders.md.
 """
@@ -26,7 +27,8 @@ from pathlib import Path
 import bpy
 
 from . import OSL_SHADERS, osl_source_path
-from .node_group import NODE_GROUP_NAME, build_node_group  # noqa: F401 - NODE_GROUP_NAME: part of this module's API
+from . import texturing
+from .node_group import COAT_ROUGHNESS, NODE_GROUP_NAME, build_node_group  # noqa: F401 - NODE_GROUP_NAME: part of this module's API
 
 try:  # inside the built extension, fitter is a sibling subpackage of shaders
     from fitter import formats
@@ -37,7 +39,7 @@ FormatError = formats.FormatError
 MAP_NAMES = formats.MAP_NAMES
 
 VARIANTS = ("osl", "node_group", "probe")
-# Script-node input that receives each map's file path.
+# Probe script-node input that receives each map's file path.
 OSL_MAP_INPUTS = {"diffuse": "DiffuseMap", "fiber_color": "FiberColorMap",
                   "fiber_direction": "FiberDirectionMap", "highlight_width": "HighlightWidthMap"}
 
@@ -156,14 +158,24 @@ def _uv_and_tangent(tree, script):
     tree.links.new(tangent.outputs["Tangent"], script.inputs["Tangent"])
 
 
-def make_material(maps_dir, variant="osl", name=None, ior=None, coat_roughness=0.05, coat_weight=1.0,
-                  fiber_gain=1.0, diffuse_gain=1.0, relative_paths=True, pack=False):
+def make_material(maps_dir, variant="osl", name=None, ior=None, coat_roughness=COAT_ROUGHNESS, coat_weight=1.0,
+                  fiber_gain=1.0, diffuse_gain=1.0, relative_paths=True, pack=False, metres_per_uv=None,
+                  scale=1.0, rotation_deg=0.0, box=False, derepeat=False, normal_map=True):
     """A material showing the maps folder ``maps_dir`` (docs/spec.md section 4).
 
     variant: "osl" (Cycles OSL artist BSDF), "node_group" (stock nodes, Cycles
     and EEVEE) or "probe" (exact one-light emission, see set_probe_light).
     ior: None takes maps.json's "ior". The osl and probe variants switch the
     current scene to Cycles on the CPU with OSL (:func:`enable_osl`).
+    coat_roughness: Principled's convention (GGX alpha = coat_roughness^2).
+
+    Placement (osl and node_group; docs/shaders.md "Placing the scan"): metres_per_uv None: the scan
+    fills UV 0..1 (the capture rig's plane); a number: the scan at its real size (maps.json's
+    pixel_pitch_m), the mesh's UVs spanning that many metres per unit, tiled (REPEAT). scale: the
+    scan's size over its real size; rotation_deg: the grain's rotation on the surface; box: box
+    (triplanar) projection in object coordinates instead of the UV map; derepeat: random-offset
+    patches, blended, instead of a plain repeat. normal_map: a ``normal.exr`` in the maps folder (or
+    maps.json's "normal") becomes the shading normal (the probe and the NumPy model ignore it).
 
     The maps are read through first with the fitter's reader
     (:func:`fitter.formats.validate_maps`), before any datablock is made:
@@ -176,13 +188,17 @@ def make_material(maps_dir, variant="osl", name=None, ior=None, coat_roughness=0
     files, doc = map_files(maps_dir, validate=True)
     if ior is None:
         ior = float(doc.get("ior", 1.55))
+    placement = {"normal_map": normal_map, "metres_per_uv": metres_per_uv, "scale": scale, "rotation_deg": rotation_deg, "box": box,
+                 "derepeat": derepeat}
     with _removed_on_error():
-        return _build_material(files, variant, name, ior, coat_roughness, coat_weight, fiber_gain, diffuse_gain,
-                               relative_paths, pack)
+        return _build_material(files, doc, variant, name, ior, coat_roughness, coat_weight, fiber_gain,
+                               diffuse_gain, relative_paths, pack, placement)
 
 
-def _build_material(files, variant, name, ior, coat_roughness, coat_weight, fiber_gain, diffuse_gain,
-                    relative_paths, pack):
+def _build_material(files, doc, variant, name, ior, coat_roughness, coat_weight, fiber_gain, diffuse_gain,
+                    relative_paths, pack, placement):
+    placement = dict(placement)
+    use_normal_map = placement.pop("normal_map")
     material = bpy.data.materials.new(name or f"Woodscan {Path(files['diffuse']).parent.name}")
     if material.node_tree is None:
         with warnings.catch_warnings():
@@ -195,46 +211,52 @@ def _build_material(files, variant, name, ior, coat_roughness, coat_weight, fibe
     material["woodscan_maps_dir"] = str(files["diffuse"].parent)
     material["woodscan_variant"] = variant
 
-    if variant in ("osl", "probe"):
+    if variant == "probe":
         enable_osl()
-        script = _script_node(tree, OSL_SHADERS["wood" if variant == "osl" else "probe"])
+        script = _script_node(tree, OSL_SHADERS["probe"])
         script.location = (100, 0)
         for map_name, socket in OSL_MAP_INPUTS.items():
             script.inputs[socket].default_value = str(files[map_name])
         script.inputs["Ior"].default_value = ior
-        script.inputs["CoatRoughness"].default_value = coat_roughness
+        script.inputs["CoatRoughness"].default_value = coat_roughness ** 2  # the model's GGX alpha
         script.inputs["CoatWeight"].default_value = coat_weight
-        if variant == "osl":
-            script.inputs["FiberGain"].default_value = fiber_gain
-            script.inputs["DiffuseGain"].default_value = diffuse_gain
         _uv_and_tangent(tree, script)
         tree.links.new(script.outputs[0], output.inputs["Surface"])
         return material
 
-    group_node = tree.nodes.new("ShaderNodeGroup")
-    group_node.node_tree = build_node_group()
-    group_node.location = (100, 0)
-    sockets = {"diffuse": "Diffuse", "fiber_color": "Fiber Color",
-               "fiber_direction": "Fiber Direction", "highlight_width": "Highlight Width"}
-    for index, (map_name, socket) in enumerate(sockets.items()):
-        texture = tree.nodes.new("ShaderNodeTexImage")
-        texture.location = (-350, 300 - 280 * index)
-        texture.image = _load_image(files[map_name], relative_paths, pack)
-        texture.interpolation = "Linear"
-        texture.extension = "EXTEND"
-        texture.label = map_name
-        tree.links.new(texture.outputs["Color"], group_node.inputs[socket])
-    group_node.inputs["IOR"].default_value = ior
-    group_node.inputs["Coat Roughness"].default_value = coat_roughness
-    group_node.inputs["Coat Weight"].default_value = coat_weight
-    group_node.inputs["Fiber Gain"].default_value = fiber_gain
-    group_node.inputs["Diffuse Gain"].default_value = diffuse_gain
-    output.target = "CYCLES"
-    tree.links.new(group_node.outputs["BSDF"], output.inputs["Surface"])
-    eevee_output = tree.nodes.new("ShaderNodeOutputMaterial")
-    eevee_output.target = "EEVEE"
-    eevee_output.location = (400, -200)
-    tree.links.new(group_node.outputs["EEVEE BSDF"], eevee_output.inputs["Surface"])
+    images = {map_name: _load_image(files[map_name], relative_paths, pack) for map_name in OSL_MAP_INPUTS}
+    normal_file = texturing.normal_map_file(files, doc) if use_normal_map else None
+    if normal_file is not None:
+        images["normal"] = _load_image(normal_file, relative_paths, pack)
+    pitch = float(doc.get("pixel_pitch_m", 1e-5))
+    mapping, blend = texturing.build_lookups(tree, images, texturing.map_means(files, doc, normal_file),
+                                             (doc["width"] * pitch, doc["height"] * pitch), **placement)
+    if variant == "osl":
+        enable_osl()
+        shader = _script_node(tree, OSL_SHADERS["wood"])
+        inputs = {"Diffuse": "Diffuse", "Fiber Color": "FiberColor", "Fiber Direction": "FiberDirection",
+                  "Highlight Width": "HighlightWidth", "Normal": "Normal"}
+        values = {"Ior": ior, "CoatRoughness": coat_roughness, "CoatWeight": coat_weight,
+                  "FiberGain": fiber_gain, "DiffuseGain": diffuse_gain}
+    else:
+        shader = tree.nodes.new("ShaderNodeGroup")
+        shader.node_tree = build_node_group()
+        inputs = {name: name for name in ("Diffuse", "Fiber Color", "Fiber Direction", "Highlight Width", "Normal")}
+        values = {"IOR": ior, "Coat Roughness": coat_roughness, "Coat Weight": coat_weight,
+                  "Fiber Gain": fiber_gain, "Diffuse Gain": diffuse_gain}
+    shader.location = (100, 0)
+    for blend_socket, shader_socket in inputs.items():
+        tree.links.new(blend.outputs[blend_socket], shader.inputs[shader_socket])
+    tree.links.new(mapping.outputs["Tangent"], shader.inputs["Tangent"])
+    for socket, value in values.items():
+        shader.inputs[socket].default_value = value
+    tree.links.new(shader.outputs[0], output.inputs["Surface"])
+    if variant == "node_group":
+        output.target = "CYCLES"
+        eevee_output = tree.nodes.new("ShaderNodeOutputMaterial")
+        eevee_output.target = "EEVEE"
+        eevee_output.location = (400, -200)
+        tree.links.new(shader.outputs["EEVEE BSDF"], eevee_output.inputs["Surface"])
     return material
 
 

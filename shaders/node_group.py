@@ -18,6 +18,8 @@ MAX_TILT = 0.6
 # Angles (degrees from the normal) of the Toon BSDF segments that make the Cycles diffuse.
 TOON_NODES = (0, 20, 40, 55, 65, 75, 82, 90)
 VERSION = 6
+# Coat roughness in Principled's convention (GGX alpha = r^2): sqrt of the model's default alpha 0.05.
+COAT_ROUGHNESS = 0.2236
 
 
 def _fresnel_t(x, eta):
@@ -94,8 +96,8 @@ def _mean_transmittance_fit():
     return [float(c) for c in np.polyfit(etas, means, 2)]
 
 
-def _new_socket(group, name, in_out, socket_type, default=None, min_value=None, max_value=None):
-    socket = group.interface.new_socket(name, in_out=in_out, socket_type=socket_type)
+def _new_socket(group, name, in_out, socket_type, default=None, min_value=None, max_value=None, description=""):
+    socket = group.interface.new_socket(name, in_out=in_out, socket_type=socket_type, description=description)
     if default is not None:
         socket.default_value = default
     if min_value is not None:
@@ -120,11 +122,16 @@ def build_node_group():
     _new_socket(group, "Fiber Direction", "INPUT", "NodeSocketVector", (1.0, 0.0, 0.0))
     _new_socket(group, "Highlight Width", "INPUT", "NodeSocketFloat", 0.1, 0.001, 1.0)
     _new_socket(group, "IOR", "INPUT", "NodeSocketFloat", 1.55, 1.0001, 3.0)
-    _new_socket(group, "Coat Roughness", "INPUT", "NodeSocketFloat", 0.05, 0.0, 1.0)
+    _new_socket(group, "Coat Roughness", "INPUT", "NodeSocketFloat", COAT_ROUGHNESS, 0.0, 1.0,
+                "Principled's convention: GGX alpha = roughness^2")
     _new_socket(group, "Coat Weight", "INPUT", "NodeSocketFloat", 1.0, 0.0, 10.0)
     _new_socket(group, "Fiber Gain", "INPUT", "NodeSocketFloat", 1.0, 0.0, 100.0)
     _new_socket(group, "Diffuse Gain", "INPUT", "NodeSocketFloat", 1.0, 0.0, 100.0)
     _new_socket(group, "Nominal Incidence", "INPUT", "NodeSocketFloat", 60.0, 0.0, 89.0)
+    _new_socket(group, "Tangent", "INPUT", "NodeSocketVector", (0.0, 0.0, 0.0), description=(
+        "The scan's +x on the surface (Woodscan Mapping's Tangent); unlinked: the UV map's tangent"))
+    _new_socket(group, "Normal", "INPUT", "NodeSocketVector", (0.0, 0.0, 0.0), description=(
+        "Shading normal (Woodscan Tile Blend's, with the normal map); unlinked: the surface's"))
     _new_socket(group, "BSDF", "OUTPUT", "NodeSocketShader")
     _new_socket(group, "EEVEE BSDF", "OUTPUT", "NodeSocketShader")  # diffuse with <T>: EEVEE has no Toon BSDF
 
@@ -139,8 +146,10 @@ def build_node_group():
     # UV tangent frame (docs/spec.md section 1): x = +U, y = +V, z = shading normal.
     geometry = b.node("ShaderNodeNewGeometry")
     tangent = b.node("ShaderNodeTangent", direction_type="UV_MAP")
-    normal = geometry.outputs["Normal"]
-    raw_t = tangent.outputs["Tangent"]
+    linked = [Scalar(b, b.vmath("LENGTH", src[name], output=1)).f("GREATER_THAN", 0.5) for name in ("Normal", "Tangent")]
+    normal = b.vmath("NORMALIZE", b.vmath("ADD", b.scale(src["Normal"], linked[0].v),
+                                          b.scale(geometry.outputs["Normal"], (1.0 - linked[0]).v)))
+    raw_t = b.vmath("ADD", b.scale(src["Tangent"], linked[1].v), b.scale(tangent.outputs["Tangent"], (1.0 - linked[1]).v))
     frame_x = b.vmath("NORMALIZE", b.vmath("SUBTRACT", raw_t, b.scale(normal, b.dot(raw_t, normal))))
     frame_y = b.vmath("CROSS_PRODUCT", normal, frame_x)
     wo_world = geometry.outputs["Incoming"]
@@ -164,6 +173,7 @@ def build_node_group():
     diffuse_bsdf = b.node("ShaderNodeBsdfDiffuse")
     diffuse_scale = b.mul(b.mul(src["Diffuse Gain"], t_mean), t_o)
     b.link(b.scale(src["Diffuse"], diffuse_scale), diffuse_bsdf.inputs["Color"])
+    b.link(normal, diffuse_bsdf.inputs["Normal"])
     # Diffuse for Cycles: T(wi) wi_z / pi from Toon BSDFs (a toon's eval is intensity(angle) / (2 pi
     # (1 - cos(size + smooth))), intensity 1 inside size, linear to 0 over smooth, no cosine factor): one
     # ramp per segment of TOON_NODES, weighted by the drop of F = T(cos) cos over the segment, so their sum
@@ -303,7 +313,9 @@ def build_node_group():
 
     # Clear coat: GGX with Fresnel at the ior, taken at the view angle (h ~ N near the lobe).
     glossy = b.node("ShaderNodeBsdfGlossy", distribution="GGX")
-    b.link(b.math("SQRT", b.math("MAXIMUM", src["Coat Roughness"], 0.0)), glossy.inputs["Roughness"])
+    b.link(src["Coat Roughness"], glossy.inputs["Roughness"])  # Cycles' Glossy: alpha = roughness^2
+    b.link(normal, glossy.inputs["Normal"])
+    b.link(normal, fresnel.inputs["Normal"])
     b.link(b.scale(b.combine(1.0, 1.0, 1.0), b.mul(src["Coat Weight"], fresnel.outputs[0])), glossy.inputs["Color"])
 
     for diffuse_out, out_name in ((body_cycles, "BSDF"), (diffuse_bsdf.outputs[0], "EEVEE BSDF")):

@@ -45,7 +45,7 @@ def _renders(maps_dir, shape, variant):
     bpy_support.clean_file()
     scene = bpy.context.scene
     wscene.setup_render(scene, RESOLUTION, RESOLUTION)
-    material = materials.make_material(maps_dir, variant, coat_weight=0.0)
+    material = materials.make_material(maps_dir, variant, coat_weight=0.0, normal_map=False)
     _, size = bench.make_object(shape, material)
     bench.camera(size)
     positions = dict(bench.point_lights())

@@ -70,7 +70,7 @@ def test_fiber_highlight_matches_the_model(oak, variant):
     minus the model's diffuse and coat) is the model's to within 10% (median) and 25% (every pixel)."""
     folder, maps = oak
     bpy_support.clean_file()
-    image = _render(materials.make_material(folder, variant), RING_LIGHT)
+    image = _render(materials.make_material(folder, variant, normal_map=False), RING_LIGHT)
     rest = _model(_matte(maps), RING_LIGHT)                  # diffuse + coat
     fiber = _model(maps, RING_LIGHT) - rest
     region = fiber.mean(-1) > rest.mean(-1)
@@ -86,7 +86,7 @@ def test_coat_matches_the_model(oak, variant):
     minus the model's diffuse is the model's coat to within 10% (median) and 25% (every pixel)."""
     folder, maps = oak
     bpy_support.clean_file()
-    image = _render(materials.make_material(folder, variant, fiber_gain=0.0), OVERHEAD_LIGHT)
+    image = _render(materials.make_material(folder, variant, fiber_gain=0.0, normal_map=False), OVERHEAD_LIGHT)
     diffuse = _model(_matte(maps), OVERHEAD_LIGHT, coat_weight=0.0)
     coat = _model(_matte(maps), OVERHEAD_LIGHT) - diffuse
     assert (coat.mean(-1) > 2 * diffuse.mean(-1)).all()

@@ -58,12 +58,14 @@ def test_osl_compiles_and_script_node_gets_sockets(name, tmp_path):
     node.mode = "EXTERNAL"
     node.filepath = str(copy)
     inputs = {s.name for s in node.inputs}
-    assert {"DiffuseMap", "FiberColorMap", "FiberDirectionMap", "HighlightWidthMap", "Ior", "UV", "Tangent"} <= inputs
+    assert {"Ior", "Tangent", "CoatRoughness", "CoatWeight"} <= inputs
     assert len(node.outputs) == 1 and node.outputs[0].type == "SHADER"
     if name == "probe":
-        assert {"LightPosition", "LightIntensity"} <= inputs
-    else:
-        assert {"CoatRoughness", "CoatWeight", "FiberGain", "DiffuseGain"} <= inputs
+        assert {"DiffuseMap", "FiberColorMap", "FiberDirectionMap", "HighlightWidthMap", "UV",
+                "LightPosition", "LightIntensity"} <= inputs
+    else:  # the maps come in through Image Texture nodes (shaders/texturing.py)
+        assert {"Diffuse", "FiberColor", "FiberDirection", "HighlightWidth", "Normal", "FiberGain",
+                "DiffuseGain"} <= inputs
 
 
 @pytest.mark.parametrize("variant", ["probe", "osl", "node_group"])
@@ -97,7 +99,7 @@ def test_osl_and_node_group_agree_on_diffuse(maps_dir):
     images = []
     for variant in ("osl", "node_group"):
         bpy_support.clean_file()
-        material = materials.make_material(maps_dir, variant, fiber_gain=0.0, coat_weight=0.0)
+        material = materials.make_material(maps_dir, variant, fiber_gain=0.0, coat_weight=0.0, normal_map=False)
         images.append(_render(material))
     maps = formats.load_maps(maps_dir)
     import dataclasses
@@ -115,8 +117,9 @@ def test_node_group_builds_on_clean_file_and_survives_reload(maps_dir, tmp_path)
     assert group.name == materials.NODE_GROUP_NAME
     node_count = len(group.nodes)
     material = materials.make_material(maps_dir, "node_group", name="Wood NG")
-    images = [n.image for n in material.node_tree.nodes if n.bl_idname == "ShaderNodeTexImage"]
-    assert len(images) == 4 and all(i.colorspace_settings.is_data for i in images)
+    images = {n.image for n in material.node_tree.nodes if n.bl_idname == "ShaderNodeTexImage"}
+    assert {i.name for i in images} == {f"{m}.exr" for m in formats.MAP_NAMES + ("normal",)}  # three taps each
+    assert all(i.colorspace_settings.is_data for i in images)
     before = _render(material)
     blend = tmp_path / "wood.blend"
     bpy.ops.wm.save_as_mainfile(filepath=str(blend))

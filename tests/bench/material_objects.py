@@ -202,7 +202,7 @@ def render_object(maps_dir, shape, variant, resolution, coat_weight, area_sample
         script = next(n for n in material.node_tree.nodes if n.bl_idname == "ShaderNodeScript")
         script.inputs["DiffuseGain"].default_value, script.inputs["FiberGain"].default_value = gains
     else:
-        material = materials.make_material(maps_dir, variant, coat_weight=coat_weight, diffuse_gain=gains[0],
+        material = materials.make_material(maps_dir, variant, coat_weight=coat_weight, normal_map=False, diffuse_gain=gains[0],
                                            fiber_gain=gains[1])
     _, size = make_object(shape, material)
     camera(size)

@@ -67,7 +67,7 @@ def render_variant(maps_dir, maps, variant, lights, work):
     bpy_support.clean_file()
     scene = bpy.context.scene
     wscene.setup_render(scene, maps.width, maps.height)
-    material = materials.make_material(maps_dir, variant)
+    material = materials.make_material(maps_dir, variant, normal_map=False)
     size = (maps.width * maps.pixel_pitch_m, maps.height * maps.pixel_pitch_m)
     wscene.sample_plane(*size, material)
     wscene.overhead_camera(*size)

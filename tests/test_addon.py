@@ -271,13 +271,14 @@ def test_apply_material(fitted, work):
                                            fiber_gain=1.5, relative_paths=True) == {"FINISHED"}
     material = cube.data.materials[0]
     textures = [node for node in material.node_tree.nodes if node.bl_idname == "ShaderNodeTexImage"]
-    assert len(textures) == 4
+    assert len({node.image for node in textures}) == 4  # three lookups per map (shaders/texturing.py)
     for node in textures:
         assert node.image.colorspace_settings.is_data, node.image.name
         assert node.image.colorspace_settings.name == "Non-Color"
         assert node.image.filepath.startswith("//"), node.image.filepath
         assert Path(bpy.path.abspath(node.image.filepath)).resolve().parent == maps_dir.resolve()
-    group = next(node for node in material.node_tree.nodes if node.bl_idname == "ShaderNodeGroup")
+    group = next(node for node in material.node_tree.nodes
+                 if node.bl_idname == "ShaderNodeGroup" and node.node_tree.name == "Woodscan Wood BSDF")
     assert group.inputs["Coat Roughness"].default_value == pytest.approx(0.1)
     assert group.inputs["Fiber Gain"].default_value == pytest.approx(1.5)
     assert group.inputs["IOR"].default_value == pytest.approx(formats.load_maps(maps_dir).ior)
@@ -286,7 +287,7 @@ def test_apply_material(fitted, work):
                                            object_names=cube.name) == {"FINISHED"}
     material = cube.data.materials[0]
     script = next(node for node in material.node_tree.nodes if node.bl_idname == "ShaderNodeScript")
-    assert Path(script.inputs["DiffuseMap"].default_value) == (maps_dir / "diffuse.exr").resolve()
+    assert script.inputs["Diffuse"].is_linked  # from Image Texture nodes, as the node group's
     assert script.inputs["Ior"].default_value == pytest.approx(1.5)
     assert bpy.context.scene.render.engine == "CYCLES" and bpy.context.scene.cycles.shading_system
 

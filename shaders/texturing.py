@@ -35,9 +35,7 @@ from .node_builder import NodeBuilder, Scalar
 
 MAPPING_GROUP = "Woodscan Mapping"
 BLEND_GROUP = "Woodscan Tile Blend"
-VERSION = 1
-# Triangle-grid vertices per scan width (de-repetition): patches about half a scan across.
-GRID_DENSITY = 2.0
+VERSION = 2
 # Sharpness of the blend weights (w^GAMMA, normalised): narrower seams between patches.
 GAMMA = 3.0
 TAPS = ("A", "B", "C")
@@ -98,6 +96,8 @@ def build_mapping_group():
             "instead of the UV map")
     _socket(group, "De-repetition", "INPUT", "NodeSocketFloat", 0.0, 0.0, 1.0,
             "1: patches of the scan at random offsets, blended, so a large surface shows no period")
+    _socket(group, "Patch Size", "INPUT", "NodeSocketFloat", 1.0, 0.05, 100.0,
+            "De-repetition: the patches' size in scans (the triangle grid's spacing)")
     for tap in TAPS:
         _socket(group, f"Vector {tap}", "OUTPUT", "NodeSocketVector")
     for tap in TAPS:
@@ -148,7 +148,8 @@ def build_mapping_group():
 
     # De-repetition: equilateral triangle grid (basis (1, 0), (1/2, sqrt(3)/2)) over the texture.
     derep = S(src["De-repetition"]).clamp(0.0, 1.0).f("ROUND")
-    p_u, p_v = tex_u * GRID_DENSITY, tex_v * GRID_DENSITY
+    density = 1.0 / S(src["Patch Size"]).max(0.05)
+    p_u, p_v = tex_u * density, tex_v * density
     k_u = p_u - p_v * (1.0 / math.sqrt(3.0))
     k_v = p_v * (2.0 / math.sqrt(3.0))
     base_u, base_v = k_u.f("FLOOR"), k_v.f("FLOOR")

@@ -192,11 +192,11 @@ def test_box_projection_matches_uvs_in_metres(periodic, variant):
 
 @pytest.mark.parametrize("variant", VARIANTS)
 def test_normal_map_tilts_the_shading_normal(tmp_path, variant):
-    """A hand-made normal.exr, n tilted 20 degrees toward the scan's +x, RGB = (n + 1) / 2, under a light
-    from +x: the diffuse brightens as the model's T(n.wi) (n.wi) T(n.wo) says; turned 90 degrees with
-    the grain, the tilt runs along +y and the light from +x sees it sideways."""
-    tilt = math.radians(20)
-    n = np.array([math.sin(tilt), 0.0, math.cos(tilt)])
+    """A hand-made normal.exr, n tilted 20 degrees toward azimuth 30 degrees of the scan's frame,
+    RGB = (n + 1) / 2, under a light from +x: the diffuse is the model's T(n.wi) (n.wi) T(n.wo);
+    turned 90 degrees with the grain, the tilt turns with it (azimuth 120 degrees on the surface)."""
+    tilt, azimuth = math.radians(20), math.radians(30)
+    n = np.array([math.sin(tilt) * math.cos(azimuth), math.sin(tilt) * math.sin(azimuth), math.cos(tilt)])
     folder = _uniform_maps(tmp_path / "bumped", normal=(n + 1) / 2)
     flat_folder = _uniform_maps(tmp_path / "flat")
     wi = np.array([math.sin(math.radians(50)), 0.0, math.cos(math.radians(50))])
@@ -217,7 +217,7 @@ def test_normal_map_tilts_the_shading_normal(tmp_path, variant):
         ci, co = float(normal @ wi), float(normal[2])
         return transmit(ci) * ci * transmit(co)
 
-    turned_n = np.array([0.0, math.sin(tilt), math.cos(tilt)])
+    turned_n = np.array([-n[1], n[0], n[2]])
     for name, normal in (("bumped", n), ("turned", turned_n)):
         expected = model(normal) / model(np.array([0.0, 0.0, 1.0]))
         assert values[name] / values["flat"] == pytest.approx(expected, rel=0.03), name

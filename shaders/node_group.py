@@ -18,6 +18,8 @@ MAX_TILT = 0.6
 # Angles (degrees from the normal) of the Toon BSDF segments that make the Cycles diffuse.
 TOON_NODES = (0, 20, 40, 55, 65, 75, 82, 90)
 VERSION = 6
+# cos(view) range over which the fiber lobe's 4x allowance over the model at Q fades in (OSL GrazingView).
+GRAZING_VIEW = (0.3, 0.6)
 # Coat roughness in Principled's convention (GGX alpha = r^2): sqrt of the model's default alpha 0.05.
 COAT_ROUGHNESS = 0.2236
 
@@ -299,7 +301,9 @@ def build_node_group():
     cos_hr = (0.5 * (psi_o - _psi(r_e, r_b, u_xy, u_zs, eta_s))).cos()
     ridge = _fresnel_t(r_z, eta_s) * r_z / (cos_hr * cos_hr * beta_s * math.sqrt(2 * math.pi))
     high = ((r_z - 0.15) / 0.2).clamp(0.0, 1.0)
-    allowed = ridge.max(high * high * (3.0 - 2.0 * high) * 4.0 * target_q / t_o_s.max(1e-6))
+    view = ((wo_zs - GRAZING_VIEW[0]) / (GRAZING_VIEW[1] - GRAZING_VIEW[0])).clamp(0.0, 1.0)
+    over = 1.0 + 3.0 * (view * view * (3.0 - 2.0 * view))
+    allowed = ridge.max(high * high * (3.0 - 2.0 * high) * over * target_q / t_o_s.max(1e-6))
     weight = weight.min(t_o_s * _fiber_peak(psi_o, u_zs, eta_s, beta_s).min(allowed) / peak_eval)
     n_prime = b.vmath("NORMALIZE", b.vmath("ADD", b.scale(normal, tc.v), b.scale(e_world, ts.v)))
     fiber = b.node("ShaderNodeBsdfGlossy", distribution="BECKMANN")

@@ -376,7 +376,7 @@ class WOODSCAN_OT_export_mitsuba(bpy.types.Operator, _Settings):
                               int(scene.render.resolution_y * scene.render.resolution_percentage / 100))
                 path = mitsuba.export_meshes(scene_dir, meshes, scene_data.camera_dict(scene), lights, maps_dir,
                                              spp=spp, resolution=resolution,
-                                             coat_roughness=settings.coat_roughness,
+                                             coat_roughness=settings.coat_roughness ** 2,  # GGX alpha
                                              coat_weight=settings.coat_weight)
         except Exception as exc:
             return self.fail(context, exc)

@@ -100,7 +100,9 @@ SETTINGS = {
     "variant": EnumProperty(name="Shader", items=VARIANT_ITEMS, default="node_group"),
     "ior": FloatProperty(name="Index", description="Finish index of refraction (0: the maps' own)",
                          default=0.0, min=0.0, soft_max=2.0),
-    "coat_roughness": FloatProperty(name="Coat roughness", default=0.05, min=0.0, max=1.0),
+    "coat_roughness": FloatProperty(name="Coat roughness", default=0.2236, min=0.0, max=1.0,
+                                    description="Clear coat roughness, Principled's convention (GGX alpha = "
+                                                "roughness squared; 0.2236 is the model's alpha 0.05)"),
     "coat_weight": FloatProperty(name="Coat weight", default=1.0, min=0.0, soft_max=2.0),
     "fiber_gain": FloatProperty(name="Fiber gain", default=1.0, min=0.0, soft_max=4.0),
     "diffuse_gain": FloatProperty(name="Diffuse gain", default=1.0, min=0.0, soft_max=4.0),

@@ -199,8 +199,9 @@ def render_object(maps_dir, shape, variant, resolution, coat_weight, area_sample
     wscene.setup_render(scene, resolution, resolution)
     if variant == "probe":
         material = materials.make_material(maps_dir, variant, coat_weight=coat_weight)
-        script = next(n for n in material.node_tree.nodes if n.bl_idname == "ShaderNodeScript")
-        script.inputs["DiffuseGain"].default_value, script.inputs["FiberGain"].default_value = gains
+        if tuple(gains) != (1.0, 1.0):
+            script = next(n for n in material.node_tree.nodes if n.bl_idname == "ShaderNodeScript")
+            script.inputs["DiffuseGain"].default_value, script.inputs["FiberGain"].default_value = gains
     else:
         material = materials.make_material(maps_dir, variant, coat_weight=coat_weight, normal_map=False, diffuse_gain=gains[0],
                                            fiber_gain=gains[1])

@@ -15,6 +15,13 @@ from .node_builder import NodeBuilder, Scalar
 NODE_GROUP_NAME = "Woodscan Wood BSDF"
 # Largest tilt (radians) of the fiber lobe's normal N' (the OSL's MaxTilt).
 MAX_TILT = 0.6
+# Angles (degrees from the normal) of the Toon BSDF segments that make the Cycles diffuse.
+TOON_NODES = (0, 20, 40, 55, 65, 75, 82, 90)
+VERSION = 6
+# cos(view) range over which the fiber lobe's 4x allowance over the model at Q fades in (OSL GrazingView).
+GRAZING_VIEW = (0.3, 0.6)
+# Coat roughness in Principled's convention (GGX alpha = r^2): sqrt of the model's default alpha 0.05.
+COAT_ROUGHNESS = 0.2236
 
 
 def _fresnel_t(x, eta):
@@ -91,8 +98,8 @@ def _mean_transmittance_fit():
     return [float(c) for c in np.polyfit(etas, means, 2)]
 
 
-def _new_socket(group, name, in_out, socket_type, default=None, min_value=None, max_value=None):
-    socket = group.interface.new_socket(name, in_out=in_out, socket_type=socket_type)
+def _new_socket(group, name, in_out, socket_type, default=None, min_value=None, max_value=None, description=""):
+    socket = group.interface.new_socket(name, in_out=in_out, socket_type=socket_type, description=description)
     if default is not None:
         socket.default_value = default
     if min_value is not None:
@@ -105,24 +112,30 @@ def _new_socket(group, name, in_out, socket_type, default=None, min_value=None, 
 def build_node_group():
     """The node group "Woodscan Wood BSDF" (built once; later calls return it)."""
     group = bpy.data.node_groups.get(NODE_GROUP_NAME)
-    if group is not None and group.get("woodscan_version") == 5:
+    if group is not None and group.get("woodscan_version") == VERSION:
         return group
     if group is None:
         group = bpy.data.node_groups.new(NODE_GROUP_NAME, "ShaderNodeTree")
     group.nodes.clear()
     group.interface.clear()
-    group["woodscan_version"] = 5
+    group["woodscan_version"] = VERSION
     _new_socket(group, "Diffuse", "INPUT", "NodeSocketColor", (0.4, 0.25, 0.12, 1.0))
     _new_socket(group, "Fiber Color", "INPUT", "NodeSocketColor", (0.2, 0.14, 0.08, 1.0))
     _new_socket(group, "Fiber Direction", "INPUT", "NodeSocketVector", (1.0, 0.0, 0.0))
     _new_socket(group, "Highlight Width", "INPUT", "NodeSocketFloat", 0.1, 0.001, 1.0)
     _new_socket(group, "IOR", "INPUT", "NodeSocketFloat", 1.55, 1.0001, 3.0)
-    _new_socket(group, "Coat Roughness", "INPUT", "NodeSocketFloat", 0.05, 0.0, 1.0)
+    _new_socket(group, "Coat Roughness", "INPUT", "NodeSocketFloat", COAT_ROUGHNESS, 0.0, 1.0,
+                "Principled's convention: GGX alpha = roughness^2")
     _new_socket(group, "Coat Weight", "INPUT", "NodeSocketFloat", 1.0, 0.0, 10.0)
     _new_socket(group, "Fiber Gain", "INPUT", "NodeSocketFloat", 1.0, 0.0, 100.0)
     _new_socket(group, "Diffuse Gain", "INPUT", "NodeSocketFloat", 1.0, 0.0, 100.0)
     _new_socket(group, "Nominal Incidence", "INPUT", "NodeSocketFloat", 60.0, 0.0, 89.0)
+    _new_socket(group, "Tangent", "INPUT", "NodeSocketVector", (0.0, 0.0, 0.0), description=(
+        "The scan's +x on the surface (Woodscan Mapping's Tangent); unlinked: the UV map's tangent"))
+    _new_socket(group, "Normal", "INPUT", "NodeSocketVector", (0.0, 0.0, 0.0), description=(
+        "Shading normal (Woodscan Tile Blend's, with the normal map); unlinked: the surface's"))
     _new_socket(group, "BSDF", "OUTPUT", "NodeSocketShader")
+    _new_socket(group, "EEVEE BSDF", "OUTPUT", "NodeSocketShader")  # diffuse with <T>: EEVEE has no Toon BSDF
 
     b = NodeBuilder(group)
     inputs = b.node("NodeGroupInput")
@@ -135,8 +148,10 @@ def build_node_group():
     # UV tangent frame (docs/spec.md section 1): x = +U, y = +V, z = shading normal.
     geometry = b.node("ShaderNodeNewGeometry")
     tangent = b.node("ShaderNodeTangent", direction_type="UV_MAP")
-    normal = geometry.outputs["Normal"]
-    raw_t = tangent.outputs["Tangent"]
+    linked = [Scalar(b, b.vmath("LENGTH", src[name], output=1)).f("GREATER_THAN", 0.5) for name in ("Normal", "Tangent")]
+    normal = b.vmath("NORMALIZE", b.vmath("ADD", b.scale(src["Normal"], linked[0].v),
+                                          b.scale(geometry.outputs["Normal"], (1.0 - linked[0]).v)))
+    raw_t = b.vmath("ADD", b.scale(src["Tangent"], linked[1].v), b.scale(tangent.outputs["Tangent"], (1.0 - linked[1]).v))
     frame_x = b.vmath("NORMALIZE", b.vmath("SUBTRACT", raw_t, b.scale(normal, b.dot(raw_t, normal))))
     frame_y = b.vmath("CROSS_PRODUCT", normal, frame_x)
     wo_world = geometry.outputs["Incoming"]
@@ -149,19 +164,43 @@ def build_node_group():
     # <T>: mean transmittance (quadratic fit in ior); T(wo) = 1 - Fresnel(view), from the clamped
     # cosine as in the OSL (the Fresnel node is not 0 where the shading normal faces away from the
     # view, at smooth-shaded silhouettes; it still tints the coat).
+    S = lambda value: Scalar(b, value)  # noqa: E731
     c2, c1, c0 = _mean_transmittance_fit()
     t_mean = b.add(b.mul(b.add(b.mul(eta, c2), c1), eta), c0)
     fresnel = b.node("ShaderNodeFresnel")
     b.link(eta, fresnel.inputs["IOR"])
     t_o = _fresnel_t(Scalar(b, wo_z), Scalar(b, eta)).v
 
+    # Diffuse for EEVEE: T(wi) replaced by its mean <T>.
     diffuse_bsdf = b.node("ShaderNodeBsdfDiffuse")
     diffuse_scale = b.mul(b.mul(src["Diffuse Gain"], t_mean), t_o)
     b.link(b.scale(src["Diffuse"], diffuse_scale), diffuse_bsdf.inputs["Color"])
+    b.link(normal, diffuse_bsdf.inputs["Normal"])
+    # Diffuse for Cycles: T(wi) wi_z / pi from Toon BSDFs (a toon's eval is intensity(angle) / (2 pi
+    # (1 - cos(size + smooth))), intensity 1 inside size, linear to 0 over smooth, no cosine factor): one
+    # ramp per segment of TOON_NODES, weighted by the drop of F = T(cos) cos over the segment, so their sum
+    # is F piecewise linear in the angle (within 1.3% below 70 deg; above 1x the model up to 1.9x at 85 deg,
+    # where F is 0.02). The OSL uses diffuse_ramp, which SVM lacks.
+    angles = [math.radians(a) for a in TOON_NODES]
+    drops = [_fresnel_t(S(math.cos(a)), S(eta)) * math.cos(a) for a in angles[:-1]] + [0.0]
+    body_cycles = None
+    for j in range(len(angles) - 1):
+        toon = b.node("ShaderNodeBsdfToon", component="DIFFUSE")
+        toon.inputs["Size"].default_value = angles[j] / (math.pi / 2)
+        toon.inputs["Smooth"].default_value = (angles[j + 1] - angles[j]) / (math.pi / 2)
+        weight = (S(drops[j]) - drops[j + 1]) * (2.0 * (1.0 - math.cos(angles[j + 1])))
+        b.link(b.scale(src["Diffuse"], b.mul(b.mul(src["Diffuse Gain"], t_o), weight.v)), toon.inputs["Color"])
+        b.link(normal, toon.inputs["Normal"])
+        if body_cycles is None:
+            body_cycles = toon.outputs[0]
+        else:
+            add = b.node("ShaderNodeAddShader")
+            b.link(body_cycles, add.inputs[0])
+            b.link(toon.outputs[0], add.inputs[1])
+            body_cycles = add.outputs[0]
 
     # Fiber lobe: anisotropic Beckmann (Glossy BSDF), as woodscan_wood.osl (comments there),
     # in the (e, b, z) frame: e = fiber azimuth, b = N x e, z = N.
-    S = lambda value: Scalar(b, value)  # noqa: E731
     eta_s, beta_s, t_o_s = S(eta), S(beta), S(t_o)
     u_xy = (S(u_x) * u_x + S(u_y) * u_y).sqrt()
     u_zs = S(u_z)
@@ -262,7 +301,9 @@ def build_node_group():
     cos_hr = (0.5 * (psi_o - _psi(r_e, r_b, u_xy, u_zs, eta_s))).cos()
     ridge = _fresnel_t(r_z, eta_s) * r_z / (cos_hr * cos_hr * beta_s * math.sqrt(2 * math.pi))
     high = ((r_z - 0.15) / 0.2).clamp(0.0, 1.0)
-    allowed = ridge.max(high * high * (3.0 - 2.0 * high) * 4.0 * target_q / t_o_s.max(1e-6))
+    view = ((wo_zs - GRAZING_VIEW[0]) / (GRAZING_VIEW[1] - GRAZING_VIEW[0])).clamp(0.0, 1.0)
+    over = 1.0 + 3.0 * (view * view * (3.0 - 2.0 * view))
+    allowed = ridge.max(high * high * (3.0 - 2.0 * high) * over * target_q / t_o_s.max(1e-6))
     weight = weight.min(t_o_s * _fiber_peak(psi_o, u_zs, eta_s, beta_s).min(allowed) / peak_eval)
     n_prime = b.vmath("NORMALIZE", b.vmath("ADD", b.scale(normal, tc.v), b.scale(e_world, ts.v)))
     fiber = b.node("ShaderNodeBsdfGlossy", distribution="BECKMANN")
@@ -276,14 +317,17 @@ def build_node_group():
 
     # Clear coat: GGX with Fresnel at the ior, taken at the view angle (h ~ N near the lobe).
     glossy = b.node("ShaderNodeBsdfGlossy", distribution="GGX")
-    b.link(b.math("SQRT", b.math("MAXIMUM", src["Coat Roughness"], 0.0)), glossy.inputs["Roughness"])
+    b.link(src["Coat Roughness"], glossy.inputs["Roughness"])  # Cycles' Glossy: alpha = roughness^2
+    b.link(normal, glossy.inputs["Normal"])
+    b.link(normal, fresnel.inputs["Normal"])
     b.link(b.scale(b.combine(1.0, 1.0, 1.0), b.mul(src["Coat Weight"], fresnel.outputs[0])), glossy.inputs["Color"])
 
-    body = b.node("ShaderNodeAddShader")
-    b.link(diffuse_bsdf.outputs[0], body.inputs[0])
-    b.link(fiber.outputs[0], body.inputs[1])
-    total = b.node("ShaderNodeAddShader")
-    b.link(body.outputs[0], total.inputs[0])
-    b.link(glossy.outputs[0], total.inputs[1])
-    b.link(total.outputs[0], outputs.inputs["BSDF"])
+    for diffuse_out, out_name in ((body_cycles, "BSDF"), (diffuse_bsdf.outputs[0], "EEVEE BSDF")):
+        body = b.node("ShaderNodeAddShader")
+        b.link(diffuse_out, body.inputs[0])
+        b.link(fiber.outputs[0], body.inputs[1])
+        total = b.node("ShaderNodeAddShader")
+        b.link(body.outputs[0], total.inputs[0])
+        b.link(glossy.outputs[0], total.inputs[1])
+        b.link(total.outputs[0], outputs.inputs[out_name])
     return group

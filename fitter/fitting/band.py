@@ -10,9 +10,9 @@ import math
 import numpy as np
 
 from .. import model
-from .colours import diffuse_moments, grey_signal, signal_energy, solve_colours
+from .. import kernels
+from .colours import _dot_rows, _project, solve_sums
 from .irls import irls_gaussian, sorted_indices
-from .lobe import lobe_and_gradient
 from .options import BETA_RANGE, ELEVATION_LIMIT, FIT_DIFFUSE, FIT_ONE_LOBE, FIT_TWO_LOBES
 from .orbit import take_pixels
 from .refine import BandData, LobeFit, refine
@@ -33,15 +33,18 @@ class BandResult:
     refine_steps: np.ndarray
 
 
-def fit_band(signal, geom, ior, rings, options, width=None):
+def fit_band(signal, geom, ior, rings, options, width=None, weights=None):
     """Fit P pixels. signal: (P, n, 3) BRDF values; geom: OrbitGeometry. Returns BandResult.
-    ``width``: the pixels are rows of this width (steep pixels then pool their axes, tail.pool_axes)."""
+    ``width``: the pixels are rows of this width (steep pixels then pool their axes, tail.pool_axes).
+    ``weights`` (P, n): per-sample weights of the colour and refinement sums (None: 1). The hot
+    stages run on the backend of :func:`fitter.kernels.active`."""
+    kern = kernels.active()
     s_in, s_out = geom.refracted(ior)
     t_io = geom.transmittance(ior).astype(np.float32, copy=False)    # (P or 1, n)
     diffuse_basis = t_io * np.float32(1.0 / np.pi)
-    grey = grey_signal(signal)
-    energy = signal_energy(signal)
-    moments = diffuse_moments(signal, diffuse_basis)          # shared by every start's colour fit
+    # The grey signal, the energy and the diffuse moments shared by every start's colour fit.
+    grey, energy, dd, dy = kern.signal_stats(signal, t_io, weights)
+    data = BandData(signal, energy, s_in, s_out, t_io, diffuse_basis, weights)
 
     # Thesis lines 7-11: the fold axis (fiber azimuth). The best axis and the one
     # 90 degrees away (a planar fiber's second symmetry) are both carried on.
@@ -64,6 +67,7 @@ def fit_band(signal, geom, ior, rings, options, width=None):
     sy = s_orbit[..., 1] + s_out[:, None, 1]
     q = np.broadcast_to(s_orbit[..., 2].mean(axis=-1), y.shape[:1]) + s_out[:, 2]
     best = None
+    single = len(candidates) * (1 + len(options.elevation_starts_deg)) == 1
     for azimuth in candidates:
         x = sx * np.cos(azimuth).astype(np.float32)[:, None] + sy * np.sin(azimuth).astype(np.float32)[:, None]
         mu, sigma, amplitude, steps = irls_gaussian(x, y, options.irls_iterations, options.irls_tolerance,
@@ -77,11 +81,19 @@ def fit_band(signal, geom, ior, rings, options, width=None):
         # IRLS extrapolates the elevation poorly; a few fixed elevations compete with it.
         starts = [elevation] + [np.full_like(elevation, math.radians(e)) for e in options.elevation_starts_deg]
         for start in starts:
-            lobe, _, psi_h = lobe_and_gradient(s_in, s_out, azimuth, start, np.log(beta), gradient=False)
-            fiber_basis = t_io * lobe
-            k_d, k_f, rss = solve_colours(signal, diffuse_basis, fiber_basis, energy, moments=moments)
+            if single:                      # the thesis method: one trial, whose lobe is kept
+                lobe, psi_h = kern.lobe(s_in, s_out, azimuth, start, np.log(beta))
+                fiber_basis = t_io * lobe
+                fw = fiber_basis if weights is None else fiber_basis * weights
+                sums = (_dot_rows(fw, fiber_basis, len(grey)), _dot_rows(diffuse_basis, fw, len(grey)),
+                        _project(fw, signal))
+            else:
+                sums = kern.colour_sums(s_in, s_out, t_io, signal, azimuth, start, np.log(beta), weights)
+            k_d, k_f, rss = solve_sums(dd, dy, sums, energy)
             trial = dict(azimuth=azimuth, elevation=start, log_beta=np.log(beta), k_d=k_d, k_f=k_f, rss=rss,
-                         steps=steps, lobe=lobe, psi_h=psi_h, fiber_basis=fiber_basis)
+                         steps=steps)
+            if single:
+                trial.update(lobe=lobe, psi_h=psi_h, fiber_basis=fiber_basis)
             if best is None:
                 best = trial
             else:
@@ -95,15 +107,12 @@ def fit_band(signal, geom, ior, rings, options, width=None):
     if "lobe" in best:                                      # one trial only (the thesis method)
         lobe, psi_h, fiber_basis = best["lobe"], best["psi_h"], best["fiber_basis"]
     else:
-        lobe, _, psi_h = lobe_and_gradient(s_in, s_out, best["azimuth"], best["elevation"], best["log_beta"],
-                                           gradient=False)
+        lobe, psi_h = kern.lobe(s_in, s_out, best["azimuth"], best["elevation"], best["log_beta"])
         fiber_basis = None
     refine_steps = np.zeros(signal.shape[0], np.int32)
     if options.refine_iterations > 0:
-        fitted = refine(BandData(signal, energy, s_in, s_out, t_io, diffuse_basis),
-                        LobeFit(params, k_d, k_f, rss, lobe, psi_h), options.refine_iterations)
+        fitted = refine(data, LobeFit(params, k_d, k_f, rss, lobe, psi_h), options.refine_iterations)
         if options.tail_elevations_deg:
-            data = BandData(signal, energy, s_in, s_out, t_io, diffuse_basis)
             fitted, _ = tail_search(data, fitted, options)
             if options.pool_axes:
                 fitted, _ = pool_axes(data, fitted, width, options)
@@ -129,16 +138,17 @@ def classify(grey, k_f, fiber_basis, psi_h, rss):
     return fit_case.astype(np.int32), (rms / level).astype(np.float32)
 
 
-def _fit_masked(signal, geom, ior, rings, options, mask, width=None):
+def _fit_masked(signal, geom, ior, rings, options, mask, width=None, weights=None):
     if mask is None or mask.all():
-        return fit_band(signal, geom, ior, rings, options, width)
+        return fit_band(signal, geom, ior, rings, options, width, weights)
     pixels = signal.shape[0]
     result = BandResult(np.zeros((pixels, 3), np.float32), np.zeros((pixels, 3), np.float32),
                         np.zeros(pixels), np.zeros(pixels), np.full(pixels, math.log(0.2)),
                         np.full(pixels, FIT_DIFFUSE, np.int32), np.zeros(pixels, np.float32),
                         np.zeros(pixels, np.int32), np.zeros(pixels, np.int32))
     if mask.any():
-        sub = fit_band(take_pixels(signal, mask), geom.subset(mask), ior, rings, options)
+        sub = fit_band(take_pixels(signal, mask), geom.subset(mask), ior, rings, options,
+                       weights=None if weights is None else weights[mask])
         for field in dataclasses.fields(BandResult):
             getattr(result, field.name)[mask] = getattr(sub, field.name)
     return result

@@ -48,10 +48,17 @@ def solve_colours(signal, diffuse_basis, fiber_basis, energy=None, ridge=1e-4, m
     energy = signal_energy(signal) if energy is None else energy
     d = diffuse_basis
     dd, dy = diffuse_moments(signal, d) if moments is None else moments
+    sums = (_dot_rows(fiber_basis, fiber_basis, pixels), _dot_rows(d, fiber_basis, pixels), _project(fiber_basis, signal))
+    return solve_sums(dd, dy, sums, energy, ridge)
+
+
+def solve_sums(dd, dy, sums, energy, ridge=1e-4):
+    """:func:`solve_colours` from its sums: dd (P,), dy (P, 3) the diffuse moments, ``sums`` = (ff (P,),
+    df (P,), fy (P, 3)) the fiber basis's (fitter.kernels ``colour_sums``), energy (P, 3)."""
+    ff, df, fy = sums
     dd = dd[:, None]
-    ff = _dot_rows(fiber_basis, fiber_basis, pixels)[:, None] + ridge * dd + 1e-30
-    df = _dot_rows(d, fiber_basis, pixels)[:, None]
-    fy = _project(fiber_basis, signal)
+    ff = ff[:, None] + ridge * dd + 1e-30
+    df = df[:, None]
     det = np.maximum(dd * ff - df * df, 1e-12 * dd * ff)
     k_d = (ff * dy - df * fy) / det
     k_f = (dd * fy - df * dy) / det

@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .. import kernels
+
 
 def sorted_indices(y):
     """Column indices (P, n) that sort each row of y (P, n) increasingly.
@@ -67,6 +69,7 @@ def irls_gaussian(x, y, iterations=10, tolerance=0.01, kappa=-1e-3, keep=40, top
     compacted once many others have finished. ``top``: :func:`top_indices` of y,
     if known. Returns mu, sigma, amplitude (P,) and the number of steps taken (P,).
     """
+    kern = kernels.active()
     pixels, n = x.shape
     if keep and n > keep:
         top = top_indices(y, keep) if top is None else top[:, top.shape[1] - keep:]
@@ -92,11 +95,7 @@ def irls_gaussian(x, y, iterations=10, tolerance=0.01, kappa=-1e-3, keep=40, top
     active = None                                # which of them still iterate (None: all)
     previous = coef
     for _ in range(iterations):
-        wl = weight * log_y
-        s = [np.sum(weight, axis=-1)] + [np.einsum("pk,pk->p", weight, v) for v in powers]
-        t = [np.sum(wl, axis=-1), np.einsum("pk,pk->p", wl, x), np.einsum("pk,pk->p", wl, x2)]
-        s = [v.astype(np.float64) for v in s]
-        t = [v.astype(np.float64) for v in t]
+        s, t = kern.irls_sums(x, weight, log_y, powers)  # the weighted moments (fitter.kernels)
         ridge = 1e-9 * (s[0] + s[4]) + 1e-300
         a, b, c = _solve_normal(s, t, ridge)
         # c >= 0 would be a non-physical (negative) width: fix c = kappa, solve for a, b.

@@ -211,3 +211,18 @@ def _subtract_coat(signal, geom, ior, options, width, stride=8):
     for c in range(3):
         signal[..., c] -= coat
     return signal
+
+
+def exact_band_inputs(capture, row_begin, row_end, options, backend, scale=False):
+    """:func:`smooth_band_inputs`'s result from the exact per-pixel geometry of ``backend``'s
+    ``point_geometry`` kernel (fitter.kernels), without interpolation; point LEDs only (else None)."""
+    if not all(light.is_point for light in capture.lights):
+        return None
+    positions = capture.pixel_positions(row_begin, row_end).reshape(-1, 3).astype(np.float32)
+    lights = np.stack([light.position_m for light in capture.lights])
+    intensity = np.stack([light.intensity for light in capture.lights]) if scale else None
+    s_in, s_out, t_io, coat, radiance_scale = backend.point_geometry(
+        lights, positions, capture.camera, capture.ior, options.coat_roughness, options.coat_weight,
+        intensity=intensity)
+    wo = geometry.view_directions(capture.camera, positions).astype(np.float32)
+    return OrbitGeometry(None, wo, {"s_in": s_in, "s_out": s_out, "t_io": t_io}), radiance_scale, coat

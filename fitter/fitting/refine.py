@@ -9,8 +9,8 @@ import math
 
 import numpy as np
 
-from .colours import _dot_rows, diffuse_moments, solve_colours
-from .lobe import lobe_and_gradient
+from .. import kernels
+from .colours import solve_sums
 from .options import BETA_RANGE, ELEVATION_LIMIT
 from .orbit import take_pixels
 
@@ -20,13 +20,22 @@ class BandData:
     """What a band's refinement fits to. Symbols as in docs/spec.md section 2: ``signal`` the BRDF
     samples f (P, n, 3); ``energy`` sum of f^2 per pixel and channel; ``s_in``, ``s_out`` the light
     and view directions refracted into the finish; ``t_io`` the transmittances T(wi) T(wo) (P or 1, n);
-    ``diffuse_basis`` T(wi) T(wo) / pi."""
+    ``diffuse_basis`` T(wi) T(wo) / pi; ``weights`` (P, n) per-sample weights of every sum (None: 1;
+    ``energy`` and the diffuse moments are then weighted alike)."""
     signal: np.ndarray
     energy: np.ndarray
     s_in: np.ndarray
     s_out: np.ndarray
     t_io: np.ndarray
     diffuse_basis: np.ndarray
+    weights: np.ndarray = None
+
+    def subset(self, index):
+        """The data of some pixels (indices over P)."""
+        pixels = self.signal.shape[0]
+        pick = lambda a: None if a is None else (take_pixels(a, index) if a.shape[0] == pixels else a)  # noqa: E731
+        return BandData(take_pixels(self.signal, index), self.energy[index], pick(self.s_in), pick(self.s_out),
+                        pick(self.t_io), pick(self.diffuse_basis), pick(self.weights))
 
 
 @dataclasses.dataclass
@@ -58,19 +67,15 @@ def refine(data, start, iterations):
     The algebra below keeps the maths' symbols: y the signal, e its energy, si/so/t the refracted
     directions and transmittances, db the diffuse basis, p the parameters, r the residual.
     """
-    signal, energy, s_in, s_out, t_io, diffuse_basis = (data.signal, data.energy, data.s_in, data.s_out,
-                                                        data.t_io, data.diffuse_basis)
+    kern = kernels.active()
     params, k_d, k_f, rss, lobe, psi_h = start.params, start.k_d, start.k_f, start.rss, start.lobe, start.psi_h
-    pixels, n = signal.shape[:2]
-    per_pixel = lambda a, idx: take_pixels(a, idx) if a.shape[0] == pixels else a  # noqa: E731
+    pixels = data.signal.shape[0]
     params, k_d, k_f, rss = params.copy(), k_d.copy(), k_f.copy(), rss.copy()
-    lobe, psi_h = lobe.copy(), psi_h.copy()
     damping = np.full(pixels, 1e-3)
     failures = np.zeros(pixels, np.int32)
     steps = np.zeros(pixels, np.int32)
     lo = np.array([-np.inf, -ELEVATION_LIMIT, math.log(BETA_RANGE[0])])
     hi = np.array([np.inf, ELEVATION_LIMIT, math.log(BETA_RANGE[1])])
-    dd_all, dy_all = diffuse_moments(signal, diffuse_basis)
     # Matte pixels (no fiber colour) have no highlight to refine.
     active = np.flatnonzero(k_f.max(axis=-1) > 0)
     work, live = None, None          # the pixels of the working arrays, which of them still step
@@ -81,28 +86,16 @@ def refine(data, start, iterations):
         # keeps finished pixels (stepped, not stored) until a quarter has finished.
         if work is None or active.size < 0.75 * work.size:
             work = active
-            if work.size == pixels:
-                y, si, so, t, db = signal, s_in, s_out, t_io, diffuse_basis
-            else:
-                y, si, so, t, db = (take_pixels(signal, work), per_pixel(s_in, work), per_pixel(s_out, work),
-                                    per_pixel(t_io, work), per_pixel(diffuse_basis, work))
-            e, dd, dy = energy[work], dd_all[work], dy_all[work]
+            sub = data if work.size == pixels else data.subset(work)
+            y, si, so, t, w = sub.signal, sub.s_in, sub.s_out, sub.t_io, sub.weights
+            e = sub.energy
             live = np.ones(work.size, bool)
         p, kd, kf, r0 = params[work], k_d[work], k_f[work], rss[work]
         lam = damping[work]
-        count = work.size
-        current, grad, _ = lobe_and_gradient(si, so, p[:, 0], p[:, 1], p[:, 2])
-        f = t * current                                                    # (A, n)
-        # The basis of the normal equations, one contiguous (A, n) plane each:
-        # T dh/dp for the three parameters, the diffuse basis d and the lobe f.
-        basis = [grad[..., k] for k in range(3)] + [db, f]
-        for k in range(3):
-            basis[k] *= t
-        gram = np.empty((count, 5, 5))
-        for i in range(5):
-            for j in range(i, 5):
-                gram[:, i, j] = gram[:, j, i] = _dot_rows(basis[i], basis[j], count)
-        moments = np.stack([np.stack([_dot_rows(b, y[..., c], count) for c in range(3)], -1) for b in basis], 1)
+        # The normal equations' sums (fitter.kernels lm_system) of the basis T dh/dp for the three
+        # parameters, the diffuse basis d and the lobe f; gram[3, 3] and moments[3] are d's own.
+        gram, moments = kern.lm_system(si, so, t, y, p[:, 0], p[:, 1], p[:, 2], w)
+        dd, dy = gram[:, 3, 3], moments[:, 3, :]
         kd64, kf64 = kd.astype(np.float64), kf.astype(np.float64)
         gg, gd, gf = gram[:, :3, :3], gram[:, :3, 3], gram[:, :3, 4]
         df, ff = gram[:, 3, 4], gram[:, 4, 4]
@@ -128,13 +121,12 @@ def refine(data, start, iterations):
         delta[:, :2] = np.clip(delta[:, :2], -0.3, 0.3)
         delta[:, 2] = np.clip(delta[:, 2], -0.7, 0.7)
         trial = np.clip(p + delta, lo, hi)
-        trial_lobe, _, trial_psi_h = lobe_and_gradient(si, so, trial[:, 0], trial[:, 1], trial[:, 2], gradient=False)
-        trial_kd, trial_kf, trial_rss = solve_colours(y, db, t * trial_lobe, e, moments=(dd, dy))
+        trial_sums = kern.colour_sums(si, so, t, y, trial[:, 0], trial[:, 1], trial[:, 2], w)
+        trial_kd, trial_kf, trial_rss = solve_sums(dd, dy, trial_sums, e)
         better = trial_rss < r0
         won = np.flatnonzero(better & live)
         keep = work[won]
         params[keep], k_d[keep], k_f[keep], rss[keep] = trial[won], trial_kd[won], trial_kf[won], trial_rss[won]
-        lobe[keep], psi_h[keep] = trial_lobe[won], trial_psi_h[won]
         stepped, better = work[live], better[live]
         damping[stepped] = np.clip(np.where(better, lam[live] / 5, lam[live] * 5), 1e-9, 1e9)
         failures[stepped] = np.where(better, 0, failures[stepped] + 1)
@@ -142,4 +134,10 @@ def refine(data, start, iterations):
         converged = (better & (r0[live] - trial_rss[live] < 1e-5 * r0[live])) | (failures[stepped] >= 3)
         live[np.flatnonzero(live)[converged]] = False
         active = work[live]
+    # The lobe and psi_h of the pixels that moved, at their final parameters.
+    moved = np.flatnonzero(steps > 0)
+    lobe, psi_h = lobe.copy(), psi_h.copy()
+    if moved.size:
+        sub = data if moved.size == pixels else data.subset(moved)
+        lobe[moved], psi_h[moved] = kern.lobe(sub.s_in, sub.s_out, params[moved, 0], params[moved, 1], params[moved, 2])
     return LobeFit(params, k_d, k_f, rss, lobe, psi_h, steps)

@@ -15,10 +15,8 @@ import math
 
 import numpy as np
 
-from .. import model
-from .colours import diffuse_moments, solve_colours
-from .lobe import lobe_and_gradient
-from .orbit import take_pixels
+from .. import kernels, model
+from .colours import solve_sums
 from .options import BETA_RANGE, ELEVATION_LIMIT
 from .refine import BandData, LobeFit, refine
 
@@ -30,11 +28,10 @@ def tail_search(data, fit, options):
     steep = np.flatnonzero((np.abs(elevation) >= math.radians(options.tail_from_deg)) & (fit.k_f.max(-1) > 0))
     if steep.size == 0 or not options.tail_elevations_deg:
         return fit, 0
-    pixels = data.signal.shape[0]
-    pick = lambda a: take_pixels(a, steep) if a.shape[0] == pixels else a  # noqa: E731
-    sub = BandData(take_pixels(data.signal, steep), data.energy[steep], pick(data.s_in), pick(data.s_out),
-                   pick(data.t_io), pick(data.diffuse_basis))
-    moments = diffuse_moments(sub.signal, sub.diffuse_basis)
+    kern = kernels.active()
+    sub = data.subset(steep)
+    _, _, dd, dy = kern.signal_stats(sub.signal, sub.t_io, sub.weights)
+    args = (sub.s_in, sub.s_out, sub.t_io, sub.signal)
     azimuth = fit.params[steep, 0]
     side = np.where(elevation[steep] < 0, -1.0, 1.0)
     best_rss = np.full(steep.size, np.inf)
@@ -42,24 +39,17 @@ def tail_search(data, fit, options):
     best_lb = np.zeros(steep.size)
     for magnitude in options.tail_elevations_deg:
         el = side * math.radians(magnitude)
-        # One lobe evaluation per elevation: at beta = 1 it is exp(-psi_h^2 / 2) / (sqrt(2 pi)
-        # cos^2(psi_d / 2)), and every width follows from psi_h and that denominator.
-        unit, _, psi_h = lobe_and_gradient(sub.s_in, sub.s_out, azimuth, el, np.zeros(steep.size), gradient=False)
-        half_sq = psi_h * psi_h
-        half_sq *= 0.5
-        unit *= np.exp(half_sq)
-        for beta in options.tail_widths:
+        # Every width at this elevation from one lobe evaluation (fitter.kernels width_sums).
+        sums = kern.width_sums(*args, azimuth, el, options.tail_widths, sub.weights)
+        for beta, width_sums in zip(options.tail_widths, sums):
             lb = np.full(steep.size, math.log(beta))
-            lobe = np.exp(half_sq * np.float32(-1.0 / (beta * beta)))
-            lobe *= unit
-            lobe *= np.float32(1.0 / beta)
-            rss = solve_colours(sub.signal, sub.diffuse_basis, sub.t_io * lobe, sub.energy, moments=moments)[2]
+            rss = solve_sums(dd, dy, width_sums, sub.energy)[2]
             better = rss < best_rss
             best_rss = np.where(better, rss, best_rss)
             best_el = np.where(better, el, best_el)
             best_lb = np.where(better, lb, best_lb)
-    lobe, _, psi_h = lobe_and_gradient(sub.s_in, sub.s_out, azimuth, best_el, best_lb, gradient=False)
-    k_d, k_f, rss = solve_colours(sub.signal, sub.diffuse_basis, sub.t_io * lobe, sub.energy, moments=moments)
+    lobe, psi_h = kern.lobe(sub.s_in, sub.s_out, azimuth, best_el, best_lb)
+    k_d, k_f, rss = solve_sums(dd, dy, kern.colour_sums(*args, azimuth, best_el, best_lb, sub.weights), sub.energy)
     params = np.stack([azimuth, best_el, best_lb], -1).astype(np.float64)
     found = refine(sub, LobeFit(params, k_d, k_f, rss, lobe, psi_h), max(options.refine_iterations, 1))
     won = found.rss < fit.rss[steep]
@@ -112,17 +102,15 @@ def pool_axes(data, fit, width, options):
     az_new = np.arctan2(mean[:, 1], mean[:, 0])
     el_new = np.clip(np.arcsin(np.clip(mean[:, 2], -1.0, 1.0)), -ELEVATION_LIMIT, ELEVATION_LIMIT)
     # The width again at the pooled axis: a grid in log width, then a parabola through the best three.
-    sp = lambda a: take_pixels(a, steep) if a.shape[0] == pixels else a  # noqa: E731
-    signal, s_in, s_out, t_io, db = (take_pixels(data.signal, steep), sp(data.s_in), sp(data.s_out), sp(data.t_io),
-                                     sp(data.diffuse_basis))
-    energy = data.energy[steep]
-    moments = diffuse_moments(signal, db)
+    kern = kernels.active()
+    sub = data.subset(steep)
+    _, _, dd, dy = kern.signal_stats(sub.signal, sub.t_io, sub.weights)
+    args = (sub.s_in, sub.s_out, sub.t_io, sub.signal)
     offsets = np.linspace(-0.4, 0.4, 17)
     lb0 = fit.params[steep, 2]
     table = np.empty((offsets.size, steep.size))
     for i, off in enumerate(offsets):
-        lobe, _, _ = lobe_and_gradient(s_in, s_out, az_new, el_new, lb0 + off, gradient=False)
-        table[i] = solve_colours(signal, db, t_io * lobe, energy, moments=moments)[2]
+        table[i] = solve_sums(dd, dy, kern.colour_sums(*args, az_new, el_new, lb0 + off, sub.weights), sub.energy)[2]
     best = np.clip(np.argmin(table, 0), 1, offsets.size - 2)
     cols = np.arange(steep.size)
     y0, y1, y2 = table[best - 1, cols], table[best, cols], table[best + 1, cols]
@@ -131,11 +119,11 @@ def pool_axes(data, fit, width, options):
     step = offsets[1] - offsets[0]
     lb_new = np.clip(lb0 + offsets[best] + np.clip(shift, -1, 1) * step, math.log(BETA_RANGE[0]),
                      math.log(BETA_RANGE[1]))
-    lobe, _, psi_h = lobe_and_gradient(s_in, s_out, az_new, el_new, lb_new, gradient=False)
-    k_d, k_f, rss = solve_colours(signal, db, t_io * lobe, energy, moments=moments)
+    lobe, psi_h = kern.lobe(sub.s_in, sub.s_out, az_new, el_new, lb_new)
+    k_d, k_f, rss = solve_sums(dd, dy, kern.colour_sums(*args, az_new, el_new, lb_new, sub.weights), sub.energy)
     # Kept where the residual grows by no more than the noise explains: the rss of 3 n samples
     # spreads by about sqrt(2 / (3 n)) of itself.
-    limit = fit.rss[steep] * (1.0 + options.pool_tolerance * math.sqrt(2.0 / (3 * signal.shape[1])))
+    limit = fit.rss[steep] * (1.0 + options.pool_tolerance * math.sqrt(2.0 / (3 * sub.signal.shape[1])))
     won = rss <= limit
     keep = steep[won]
     out = LobeFit(fit.params.copy(), fit.k_d.copy(), fit.k_f.copy(), fit.rss.copy(), fit.lobe.copy(),

@@ -70,14 +70,18 @@ def fit_capture_distributed(capture_dir, maps_dir=None, options=None, scheduler=
             count = len(client.scheduler_info().get("workers", {})) or (workers or 1)
             parts = tiles(capture, run_options, tile_bands, count)
             folder = str(Path(capture.folder).resolve())
-            one_thread = RunOptions(chunk_pixels=run_options.chunk_pixels, threads=1, processes=1)
+            # Each worker resolves the backend itself (``auto``: its own libLLVM or NumPy).
+            one_thread = RunOptions(chunk_pixels=run_options.chunk_pixels, threads=1, processes=1,
+                                    backend=run_options.backend)
             futures = [client.submit(_fit_tile, folder, r0, r1, options, one_thread, pure=False) for r0, r1 in parts]
             stats = sinks.empty_stats()
+            backends = set()
             done = 0
             for future in distributed.as_completed(futures):
                 r0, r1, maps, part = future.result()
                 sink.store(r0, maps)
                 sinks.add_stats(stats, part)
+                backends.add(part.get("backend", "numpy"))
                 done += r1 - r0
                 progress(done, capture.height, "fit")
         finally:
@@ -86,7 +90,8 @@ def fit_capture_distributed(capture_dir, maps_dir=None, options=None, scheduler=
             if cluster is not None:
                 cluster.close()
         stats["timings"]["total_s"] = time.perf_counter() - start
-        stats["report_extra"] = {"distributed": {"tiles": len(parts), "workers": count}}
+        stats["report_extra"] = {"distributed": {"tiles": len(parts), "workers": count},
+                                 "backend": {"name": "+".join(sorted(backends)), "requested": run_options.backend}}
         return stats
 
     return sinks.collect(capture, maps_dir, keep_maps, options, len(rings), run, force)

@@ -12,7 +12,7 @@ from ..fitting.rings import prepare_rings
 from ..progress import null_progress
 from . import sinks, workers as workers_module
 from .options import RunOptions
-from .rows import check_capture, fit_rows
+from .rows import check_capture, fit_rows, resolve_backend
 
 
 def fit_capture(capture_dir, maps_dir=None, options=None, progress=null_progress, keep_maps=True, force=False,
@@ -34,6 +34,7 @@ def fit_capture(capture_dir, maps_dir=None, options=None, progress=null_progress
     if maps_dir is not None:
         formats.check_output_folder(maps_dir, capture.input_paths(), force)
     rings = prepare_rings(capture)
+    run_options, backend = resolve_backend(run_options)
     workers = workers_module.worker_count(capture, run_options)
     check_capture(capture, run_options, workers, keep_maps or maps_dir is None)
 
@@ -43,6 +44,7 @@ def fit_capture(capture_dir, maps_dir=None, options=None, progress=null_progress
         else:
             stats = fit_rows(capture, 0, capture.height, options, progress, rings, sink=sink, run=run_options)[1]
         stats["timings"]["total_s"] = time.perf_counter() - start
+        stats.setdefault("report_extra", {})["backend"] = backend
         return stats
 
     return sinks.collect(capture, maps_dir, keep_maps, options, len(rings), run, force)

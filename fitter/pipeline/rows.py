@@ -6,15 +6,17 @@ from __future__ import annotations
 
 import collections
 import concurrent.futures
+import dataclasses
 import os
 import time
 
 import numpy as np
 
-from .. import formats, model
+from .. import formats, kernels, model
 from ..fitting.band import _fit_masked, band_maps
 from ..fitting.options import FitOptions
-from ..fitting.orbit import OrbitGeometry, _subtract_coat, band_geometry, smooth_band_inputs, smooth_stride
+from ..fitting.orbit import (OrbitGeometry, _subtract_coat, band_geometry, exact_band_inputs, smooth_band_inputs,
+                             smooth_stride)
 from ..fitting.rings import prepare_rings
 from ..acquire.calibrate import BandSource
 from ..progress import null_progress
@@ -58,8 +60,31 @@ def band_rows(capture, run):
     return max(1, min(capture.height, run.chunk_pixels // capture.width))
 
 
+def resolve_backend(run):
+    """(``run`` with its backend resolved to the one that will run, the report's "backend" entry).
+    Raises InputError (one line, exit 1 from the command line) for a named backend that cannot run."""
+    try:
+        backend = kernels.load(run.backend)
+    except kernels.BackendUnavailable as exc:
+        raise formats.InputError(f"--backend {run.backend}: {exc}") from None
+    return (dataclasses.replace(run, backend=backend.name),
+            {"name": backend.name, "requested": run.backend, "kernels": backend.description})
+
+
 def fit_rows(capture, row_begin, row_end, options=None, progress=null_progress, rings=None, overlap=True, sink=None,
              bands=None, run=None):
+    """:func:`_fit_rows` on the kernels of ``run.backend`` (fitter.kernels), with one Dr.Jit thread per
+    fitting thread of this process; the stats name the backend ("backend")."""
+    run = run or RunOptions()
+    threads = 1 if not overlap else max(1, run.threads or min(2, os.cpu_count() or 1))
+    with kernels.using(run.backend, threads=threads) as backend:
+        maps, stats = _fit_rows(capture, row_begin, row_end, options, progress, rings, overlap, sink, bands, run)
+    stats["backend"] = backend.name
+    return maps, stats
+
+
+def _fit_rows(capture, row_begin, row_end, options=None, progress=null_progress, rings=None, overlap=True, sink=None,
+              bands=None, run=None):
     """Fit rows [row_begin, row_end) of a capture (bands of :func:`band_rows` from ``row_begin``).
 
     Each band's maps go to ``sink.store(band_begin, maps)`` (fitter.pipeline.sinks);
@@ -88,7 +113,11 @@ def fit_rows(capture, row_begin, row_end, options=None, progress=null_progress, 
     def fit_one(stack, mask, band_begin, band_end):
         t0 = time.perf_counter()
         signal = stack.reshape(-1, n, 3)
-        smooth = smooth_band_inputs(capture, band_begin, band_end, options, bands.values == "radiance", stride)
+        backend = kernels.active()
+        if backend.name == "numpy":
+            smooth = smooth_band_inputs(capture, band_begin, band_end, options, bands.values == "radiance", stride)
+        else:                          # compiled kernels: exact per-pixel geometry costs less than interpolating
+            smooth = exact_band_inputs(capture, band_begin, band_end, options, backend, bands.values == "radiance")
         if smooth is not None:
             geom, scale, coat = smooth
         else:

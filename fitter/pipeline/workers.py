@@ -290,7 +290,8 @@ def fit_rows_in_processes(capture, options, run, workers, progress, sink):
     parts = tiles(capture, run, workers=workers, per_worker=32)   # small tiles: the workers end together
     todo = list(parts)                                                  # in increasing rows
     folder = str(Path(capture.folder).resolve())
-    options = (options, RunOptions(chunk_pixels=run.chunk_pixels, threads=1, processes=1))   # one thread a worker
+    options = (options, RunOptions(chunk_pixels=run.chunk_pixels, threads=1, processes=1,   # one thread a worker
+                                   backend=run.backend))
     context = multiprocessing.get_context("spawn")
     stats = sinks.empty_stats()
     worker_peaks = []

@@ -284,8 +284,9 @@ class WOODSCAN_OT_fit(bpy.types.Operator, _Settings, jobs.LongOperator):
 
     def _fit(self, params, progress):
         # The maps go to the folder band by band: Blender's memory stays that of a band.
+        # Kernels: Dr.Jit LLVM where drjit imports and libLLVM 19 loads, NumPy otherwise (docs/kernels.md).
         return pipeline.fit_capture(params["capture"], params["maps_dir"], params["options"], progress=progress,
-                               keep_maps=False)
+                                    keep_maps=False, run=pipeline.RunOptions(backend="auto"))
 
     def start(self, context, params):
         return jobs.ThreadJob(lambda progress: self._fit(params, progress))

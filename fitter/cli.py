@@ -166,7 +166,8 @@ def cmd_simulate(args):
 
 def fit_options(args):
     """(the method's FitOptions, the RunOptions) of ``fit``'s arguments."""
-    run = pipeline.RunOptions(chunk_pixels=args.chunk_pixels, threads=args.threads, processes=args.processes)
+    run = pipeline.RunOptions(chunk_pixels=args.chunk_pixels, threads=args.threads, processes=args.processes,
+                              backend=args.backend)
     if args.fast:
         return fitting.thesis_options(), run
     return fitting.FitOptions(refine_iterations=args.iterations), run
@@ -174,6 +175,8 @@ def fit_options(args):
 
 def cmd_fit(args):
     options, run = fit_options(args)
+    if run.backend != "auto":
+        pipeline.resolve_backend(run)          # a backend that cannot run here: one line, exit 1, before any work
     if args.scheduler or args.workers:
         from .pipeline import distributed
         _, report = distributed.fit_capture_distributed(args.capture, args.output, options,
@@ -186,7 +189,8 @@ def cmd_fit(args):
     _warn(args, report)
     cases = ", ".join(f"{k} {100 * v:.1f}%" for k, v in report["fit_cases"].items())
     _say(args, f"wrote {args.output}: {report['width']} x {report['height']} in {report['timings']['total_s']:.1f} s "
-               f"({report['pixels_per_second']:.0f} px/s, read {report['timings']['read_s']:.1f} s); {cases}")
+               f"({report['pixels_per_second']:.0f} px/s, read {report['timings']['read_s']:.1f} s); {cases}; "
+               f"kernels {report['backend']['name']}")
 
 
 def cmd_from_lp(args):
@@ -398,6 +402,9 @@ def build_parser():
                    help="worker processes (default: one per core from a quarter megapixel; 1: one process)")
     p.add_argument("--scheduler", default=None, help="Dask scheduler address: fit tiles on that cluster")
     p.add_argument("--workers", type=int, default=0, help="fit tiles on a local Dask cluster of N workers")
+    p.add_argument("--backend", choices=("auto", "numpy", "llvm", "cuda"), default="auto",
+                   help="the fit's kernels: NumPy, or Dr.Jit on the CPU (llvm, needs libLLVM 19) or an NVIDIA GPU "
+                        "(cuda); auto (default): llvm where it loads, else numpy")
     p.set_defaults(func=cmd_fit)
 
     p = sub.add_parser("from-lp", help="RTI light file (.lp) and its images -> capture folder")

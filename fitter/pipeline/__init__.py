@@ -10,7 +10,7 @@ from .options import (
     RunOptions
 )
 from .rows import (
-    BAND_BYTES_PER_SAMPLE, MAP_BYTES_PER_PIXEL, planned_memory, check_capture, band_rows, fit_rows, read_orbit
+    BAND_BYTES_PER_SAMPLE, MAP_BYTES_PER_PIXEL, planned_memory, check_capture, band_rows, resolve_backend, fit_rows, read_orbit
 )
 from .sinks import (
     CHANNELS, EXTRA, SAMPLE_PIXELS, empty_maps, ReportStats, NO_SIGNAL_WARN_SHARE, signal_warnings, build_report,

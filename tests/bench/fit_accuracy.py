@@ -1,6 +1,6 @@
 """Accuracy of the fitter against the truth on simulated captures (issue 2, section 6).
 
-    .venv/bin/python tests/bench/fit_accuracy.py [--size 96] [--noise 0.02]
+    .venv/bin/python tests/bench/fit_accuracy.py [--size 96] [--noise 0.02] [--backend numpy]
 
 Each case simulates a preset under 100 LEDs on one ring at 60 degrees with the
 given noise, fits it with the thesis method alone (--fast) and with the
@@ -10,7 +10,8 @@ width / k_d / k_f relative error medians, and the share of pixels whose
 re-render under 200 held-out hemisphere directions is within 5% and 15%, and
 the same from any view (lab.evaluate.anyview_rerender_error: 60 view
 directions up to 70 degrees off the normal, each under 60 held-out lights).
-Prints a Markdown table, then one JSON line.
+``--backend``: the fit's kernels (fitter.kernels; default numpy, the reference). Prints a Markdown
+table, then one JSON line.
 """
 import argparse
 import dataclasses
@@ -44,7 +45,7 @@ CASES = {
 METHODS = {"thesis": fitting.thesis_options(), "thesis+LM": fitting.FitOptions()}
 
 
-def run(size, noise, seed, workdir):
+def run(size, noise, seed, workdir, backend="numpy"):
     rows = []
     for name, (preset, rig_options, pitch, region_kind) in CASES.items():
         truth = synth.synthesize(synth.NOISE_PRESETS[preset] if isinstance(preset, str) else preset, seed, size, size, pitch)   # the table's presets
@@ -55,7 +56,7 @@ def run(size, noise, seed, workdir):
         region = elevation <= 12.0 if region_kind == "planar" else np.ones_like(elevation, bool)
         for method, options in METHODS.items():
             start = time.perf_counter()
-            maps, report = pipeline.fit_capture(capture, None, options)
+            maps, report = pipeline.fit_capture(capture, None, options, run=pipeline.RunOptions(backend=backend))
             row = {"case": name, "method": method, "seconds": round(time.perf_counter() - start, 2)}
             row.update(evaluate.score(maps, truth, region, anyview=True))
             row["fit_cases"] = report["fit_cases"]
@@ -84,10 +85,12 @@ def main():
     parser.add_argument("--size", type=int, default=96)
     parser.add_argument("--noise", type=float, default=0.02)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--backend", choices=("numpy", "llvm", "cuda", "auto"), default="numpy")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory(prefix="woodscan-accuracy-") as workdir:
-        rows = run(args.size, args.noise, args.seed, workdir)
-    print(f"size {args.size} x {args.size}, noise {args.noise}, 100 LEDs at 60 degrees, seed {args.seed}\n")
+        rows = run(args.size, args.noise, args.seed, workdir, args.backend)
+    print(f"size {args.size} x {args.size}, noise {args.noise}, 100 LEDs at 60 degrees, seed {args.seed}, "
+          f"kernels {args.backend}\n")
     print(table(rows))
     print(json.dumps({"size": args.size, "noise": args.noise, "rows": rows}))
 

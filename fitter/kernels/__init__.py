@@ -65,6 +65,24 @@ def load(name):
     return found
 
 
+def probe(name):
+    """The backend ``name`` would resolve to, without loading Dr.Jit where that can be helped: for
+    ``llvm`` and ``auto`` the check is that drjit is installed and a libLLVM 19 is found (a parent
+    process whose workers do the fitting need not hold libLLVM's ~60 MB itself). Returns
+    (name, description); raises :class:`BackendUnavailable` as :func:`load` does."""
+    if name in _loaded or name in ("numpy", "cuda") or name not in NAMES:
+        backend = load(name)
+        return backend.name, backend.description
+    import importlib.util
+    from ..mitsuba.variants import configure_llvm
+    path = configure_llvm()
+    if importlib.util.find_spec("drjit") is not None and path is not None:
+        return "llvm", f"drjit llvm ({path})"
+    if name == "auto":
+        return "numpy", load("numpy").description
+    return load("llvm").name, ""            # raises with the reason
+
+
 def available(name):
     """(True, '') if backend ``name`` runs here, else (False, why)."""
     try:

@@ -34,8 +34,8 @@ def fit_capture(capture_dir, maps_dir=None, options=None, progress=null_progress
     if maps_dir is not None:
         formats.check_output_folder(maps_dir, capture.input_paths(), force)
     rings = prepare_rings(capture)
-    run_options, backend = resolve_backend(run_options)
     workers = workers_module.worker_count(capture, run_options)
+    run_options, backend = resolve_backend(run_options, load=workers == 1)
     check_capture(capture, run_options, workers, keep_maps or maps_dir is None)
 
     def run(sink):

@@ -60,15 +60,19 @@ def band_rows(capture, run):
     return max(1, min(capture.height, run.chunk_pixels // capture.width))
 
 
-def resolve_backend(run):
+def resolve_backend(run, load=True):
     """(``run`` with its backend resolved to the one that will run, the report's "backend" entry).
-    Raises InputError (one line, exit 1 from the command line) for a named backend that cannot run."""
+    Raises InputError (one line, exit 1 from the command line) for a named backend that cannot run.
+    ``load=False``: where worker processes fit, only probe (fitter.kernels.probe), not load Dr.Jit here."""
     try:
-        backend = kernels.load(run.backend)
+        if load:
+            backend = kernels.load(run.backend)
+            name, description = backend.name, backend.description
+        else:
+            name, description = kernels.probe(run.backend)
     except kernels.BackendUnavailable as exc:
         raise formats.InputError(f"--backend {run.backend}: {exc}") from None
-    return (dataclasses.replace(run, backend=backend.name),
-            {"name": backend.name, "requested": run.backend, "kernels": backend.description})
+    return dataclasses.replace(run, backend=name), {"name": name, "requested": run.backend, "kernels": description}
 
 
 def fit_rows(capture, row_begin, row_end, options=None, progress=null_progress, rings=None, overlap=True, sink=None,

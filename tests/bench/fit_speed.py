@@ -1,6 +1,6 @@
 """Speed and memory of the fitter (issue 2, section 7).
 
-    .venv/bin/python tests/bench/fit_speed.py [--size 1024] [--lights 100]
+    .venv/bin/python tests/bench/fit_speed.py [--size 1024] [--lights 100] [--backend numpy llvm]
 
 Simulates (once, cached under out/bench/) a SIZE x SIZE capture with 100 LEDs
 (half-float EXR, as a camera pipeline would write), then runs, each in its own
@@ -16,6 +16,9 @@ process so that peak memory is its own:
 - ``fit --fast`` (thesis method) and ``fit`` (with the model refinement), as
   the command line runs them: worker processes, maps streamed to the folder.
 Peak memory of a fit is its parent's plus each worker's peak (VmHWM).
+With several ``--backend`` (the fit's kernels, fitter.kernels) every fit runs once per backend,
+the backends interleaved round by round, against the same decode. The load average
+(/proc/loadavg) before and after is printed with the figures: the machine may be shared.
 Prints a Markdown table, then one JSON line.
 """
 import argparse
@@ -75,12 +78,21 @@ from fitter import fitting, pipeline
 from fitter.pipeline import peak_rss_mb
 options = fitting.thesis_options() if {fast} else fitting.FitOptions()
 start = time.perf_counter()
-_, report = pipeline.fit_capture({capture!r}, {output!r}, options, keep_maps=False)
+_, report = pipeline.fit_capture({capture!r}, {output!r}, options, keep_maps=False, force=True,
+                                 run=pipeline.RunOptions(backend={backend!r}))
 seconds = time.perf_counter() - start
 workers = report.get("parallel", {{"processes": 0, "worker_peak_rss_mb_max": 0}})
 print(json.dumps({{"seconds": seconds, "read_s": report["timings"]["read_s"],
                   "peak_rss_mb": peak_rss_mb() + workers["processes"] * workers["worker_peak_rss_mb_max"]}}))
 """
+
+
+def load_average():
+    """The 1-minute load average (the machine may be shared), or None where /proc is missing."""
+    try:
+        return float(Path("/proc/loadavg").read_text().split()[0])
+    except OSError:
+        return None
 
 
 def run_children(codes):
@@ -121,10 +133,13 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--size", type=int, nargs="+", default=[1024])
     parser.add_argument("--lights", type=int, default=100)
+    parser.add_argument("--backend", nargs="+", default=["numpy"], choices=("numpy", "llvm", "cuda", "auto"),
+                        help="the fit's kernels; several: side by side, interleaved")
     args = parser.parse_args()
     results = []
     for size in args.size:
         capture = str(ensure_capture(size, args.lights))
+        load_before = load_average()
         output = str(ROOT / "out" / "bench" / f"speed_{size}_maps")
         # The best of several runs: this machine is shared, and the minimum is the run
         # least disturbed by other work (decode three times, --fast twice, refined once).
@@ -142,26 +157,37 @@ def main():
                "decode2_peak_rss_mb": round(sum(c["peak_rss_mb"] for c in two))}
         decode = {"seconds": one["seconds"]}
         for name, fast in (("fast", True), ("full", False)):
-            result = min((run_child(FIT.format(root=str(ROOT), capture=capture, output=output, fast=fast))
-                          for _ in range(2 if fast else 1)), key=lambda r: r["seconds"])
-            row[f"{name}_s"] = round(result["seconds"], 2)
-            row[f"{name}_px_per_s"] = round(size * size / result["seconds"])
-            row[f"{name}_over_raw_decode_1thread"] = round(result["seconds"] / raw[1], 2)
-            row[f"{name}_over_raw_decode"] = round(result["seconds"] / raw[0], 2)
-            row[f"{name}_over_decode"] = round(result["seconds"] / decode["seconds"], 2)
-            row[f"{name}_over_decode2"] = round(result["seconds"] / row["decode2_s"], 2)
-            row[f"{name}_peak_rss_mb"] = round(result["peak_rss_mb"])
-            print(f"# {size}: {name} {result['seconds']:.1f} s", file=sys.stderr)
+            runs = {backend: [] for backend in args.backend}
+            for _ in range(2 if fast else 1):                   # backends interleaved round by round
+                for backend in args.backend:
+                    runs[backend].append(run_child(FIT.format(root=str(ROOT), capture=capture, output=output,
+                                                              fast=fast, backend=backend)))
+            for backend in args.backend:
+                result = min(runs[backend], key=lambda r: r["seconds"])
+                key = name if backend == args.backend[0] and len(args.backend) == 1 else f"{name}_{backend}"
+                row[f"{key}_s"] = round(result["seconds"], 2)
+                row[f"{key}_px_per_s"] = round(size * size / result["seconds"])
+                row[f"{key}_over_raw_decode_1thread"] = round(result["seconds"] / raw[1], 2)
+                row[f"{key}_over_raw_decode"] = round(result["seconds"] / raw[0], 2)
+                row[f"{key}_over_decode"] = round(result["seconds"] / decode["seconds"], 2)
+                row[f"{key}_over_decode2"] = round(result["seconds"] / row["decode2_s"], 2)
+                row[f"{key}_peak_rss_mb"] = round(result["peak_rss_mb"])
+                print(f"# {size}: {name} {backend} {result['seconds']:.1f} s", file=sys.stderr)
+        row["loadavg_before_after"] = [load_before, load_average()]
         results.append(row)
-    print("| capture | decode only, 1 thread / 2 | read as the fitter reads, 1 process / 2 | fit --fast | fit (refined) "
-          "| peak RSS: read 1 / 2, fast, full |")
-    print("|---|---|---|---|---|---|")
+    names = ["fast", "full"] if len(args.backend) == 1 else [f"{n}_{b}" for b in args.backend for n in ("fast", "full")]
+    print("| capture | kernels | decode only, 1 thread / 2 | read as the fitter reads, 1 process / 2 | fit --fast "
+          "| fit (refined) | peak RSS: read 1 / 2, fast, full | load average before, after |")
+    print("|---|---|---|---|---|---|---|---|")
     for r in results:
-        ratios = {name: f"{r[name + '_over_raw_decode_1thread']}x / {r[name + '_over_raw_decode']}x" for name in ("fast", "full")}
-        print(f"| {r['size']} x {r['size']} x {r['lights']} | {r['raw_decode_1thread_s']} / {r['raw_decode_s']} s "
-              f"| {r['decode_s']} / {r['decode2_s']} s | {r['fast_s']} s ({r['fast_px_per_s']} px/s; {ratios['fast']}) "
-              f"| {r['full_s']} s ({r['full_px_per_s']} px/s; {ratios['full']}) | "
-              f"{r['decode_peak_rss_mb']} / {r['decode2_peak_rss_mb']}, {r['fast_peak_rss_mb']}, {r['full_peak_rss_mb']} MB |")
+        for backend in args.backend:
+            fast, full = (n for n in names if len(args.backend) == 1 or n.endswith("_" + backend))
+            ratio = lambda n: f"{r[n + '_over_raw_decode_1thread']}x / {r[n + '_over_raw_decode']}x"  # noqa: E731
+            print(f"| {r['size']} x {r['size']} x {r['lights']} | {backend} | {r['raw_decode_1thread_s']} / "
+                  f"{r['raw_decode_s']} s | {r['decode_s']} / {r['decode2_s']} s | {r[fast + '_s']} s "
+                  f"({r[fast + '_px_per_s']} px/s; {ratio(fast)}) | {r[full + '_s']} s ({r[full + '_px_per_s']} px/s; "
+                  f"{ratio(full)}) | {r['decode_peak_rss_mb']} / {r['decode2_peak_rss_mb']}, {r[fast + '_peak_rss_mb']}, "
+                  f"{r[full + '_peak_rss_mb']} MB | {r['loadavg_before_after'][0]}, {r['loadavg_before_after'][1]} |")
     print(json.dumps({"results": results}))
 
 

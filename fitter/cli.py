@@ -403,8 +403,7 @@ def build_parser():
     p.add_argument("--scheduler", default=None, help="Dask scheduler address: fit tiles on that cluster")
     p.add_argument("--workers", type=int, default=0, help="fit tiles on a local Dask cluster of N workers")
     p.add_argument("--backend", choices=("auto", "numpy", "llvm", "cuda"), default="auto",
-                   help="the fit's kernels: NumPy, or Dr.Jit on the CPU (llvm, needs libLLVM 19) or an NVIDIA GPU "
-                        "(cuda); auto (default): llvm where it loads, else numpy")
+                   help="the fit's kernels (Dr.Jit llvm/cuda or numpy); auto: llvm where libLLVM 19 loads")
     p.set_defaults(func=cmd_fit)
 
     p = sub.add_parser("from-lp", help="RTI light file (.lp) and its images -> capture folder")

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 import traceback
 from pathlib import Path
 
@@ -279,6 +280,10 @@ class WOODSCAN_OT_fit(bpy.types.Operator, _Settings, jobs.LongOperator):
         iterations = 0 if self.setting(context, "fast") else self.setting(context, "refine_iterations")
         maps_dir = self.folder(context, "maps_dir", "maps")
         formats.check_output_folder(maps_dir, capture.input_paths())   # the -o rules, before any work
+        addon = context.preferences.addons.get(__package__)
+        llvm = bpy.path.abspath(addon.preferences.llvm_path) if addon is not None and addon.preferences.llvm_path else ""
+        if llvm:                          # read when Dr.Jit is first loaded (fitter.kernels), once a session
+            os.environ["DRJIT_LIBLLVM_PATH"] = llvm
         return {"capture": capture, "maps_dir": maps_dir,
                 "options": fitting.thesis_options() if iterations == 0 else fitting.FitOptions(refine_iterations=iterations)}
 

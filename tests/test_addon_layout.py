@@ -244,3 +244,22 @@ def test_zip_holds_no_research_code(zip_names):
     assert {"fitter/__init__.py", "shaders/materials.py", "shaders/osl/woodscan_probe.osl"} <= zip_names
     research = sorted(name for name in zip_names if name in RESEARCH or name.startswith("lab/"))
     assert research == []
+
+
+def test_build_bundles_a_drjit_wheel(tmp_path):
+    """addon/build.py --drjit-wheel: the wheel goes into the zip and the manifest names it and its
+    platform (the extension then runs the compiled kernels where a libLLVM 19 loads)."""
+    import importlib.util
+    spec = importlib.util.spec_from_file_location("woodscan_build_wheel", REPO_ROOT / "addon" / "build.py")
+    build = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(build)
+    wheel = tmp_path / "drjit-1.5.0-cp311-cp311-manylinux_2_27_x86_64.manylinux_2_28_x86_64.whl"
+    with zipfile.ZipFile(wheel, "w") as fake:           # a stand-in: the build copies it, Blender installs it
+        fake.writestr("drjit/__init__.py", "")
+    zip_path = build.build(output_dir=tmp_path / "dist", staging=tmp_path / "staging", wheels=[wheel])
+    archive = zipfile.ZipFile(zip_path)
+    assert f"wheels/{wheel.name}" in archive.namelist()
+    manifest = archive.read("blender_manifest.toml").decode()
+    assert f'wheels = ["./wheels/{wheel.name}"]' in manifest and 'platforms = ["linux-x64"]' in manifest
+    assert build.wheel_platform("drjit-1.5.0-cp311-cp311-win_amd64.whl") == "windows-x64"
+    assert build.wheel_platform("drjit-1.5.0-cp311-cp311-macosx_11_0_arm64.whl") == "macos-arm64"

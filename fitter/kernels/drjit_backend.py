@@ -112,23 +112,30 @@ class DrJitBackend:
         return self.dr.gather(self.Float, buffer, index(shared))
 
     # --- the lobe ------------------------------------------------------------------------------
-    def _axis(self, s_out, azimuth, elevation, log_beta, pixels, gradient):
-        """Per-pixel terms of the lobe: the axis u, beta and the view side (psi_o, its derivatives)."""
-        dr = self.dr
+    AXIS = ("ux", "uy", "uz", "psi_o", "gauss", "norm")
+    GRADIENT = ("ca", "sa", "ce", "se", "beta", "dpo_az", "dpo_el", "k_beta")
+
+    def _axis(self, s_out, azimuth, elevation, log_beta, pixels, gradient, pixel):
+        """Per-pixel terms of the lobe (the axis u, the view side psi_o, beta's factors and, with
+        ``gradient``, the view side's derivatives), computed by NumPy as the reference computes them
+        and read by the kernel at ``pixel`` (its per-lane pixel index) from one (P, K) table."""
         shape = (pixels,)
-        ca, sa = (self._up(np.broadcast_to(f(azimuth), shape)) for f in (np.cos, np.sin))
-        ce, se = (self._up(np.broadcast_to(f(elevation), shape)) for f in (np.cos, np.sin))
-        beta = self._up(np.broadcast_to(np.exp(log_beta), shape))
-        sox, soy, soz = self._per_pixel(s_out, pixels)
-        hx_o = sox * ca + soy * sa
-        a_o = dr.clip(ce * hx_o + se * soz, -LIMIT, LIMIT)
-        ax = {"ux": ce * ca, "uy": ce * sa, "uz": se, "beta": beta, "psi_o": dr.asin(a_o),
-              "gauss": -0.5 / (beta * beta), "norm": beta * np.float32(model.SQRT_2PI)}
+        ca, sa = (np.broadcast_to(f(azimuth), shape).astype(np.float32) for f in (np.cos, np.sin))
+        ce, se = (np.broadcast_to(f(elevation), shape).astype(np.float32) for f in (np.cos, np.sin))
+        beta = np.broadcast_to(np.exp(log_beta), shape).astype(np.float32)
+        so = np.broadcast_to(np.asarray(s_out, np.float32), (pixels, 3))
+        hx_o = so[:, 0] * ca + so[:, 1] * sa
+        a_o = np.clip(ce * hx_o + se * so[:, 2], -np.float32(LIMIT), np.float32(LIMIT))
+        columns = {"ux": ce * ca, "uy": ce * sa, "uz": se, "psi_o": np.arcsin(a_o),
+                   "gauss": np.float32(-0.5) / (beta * beta), "norm": beta * np.float32(model.SQRT_2PI)}
         if gradient:
-            inv_o = dr.rsqrt(1.0 - a_o * a_o)
-            ax.update(ca=ca, sa=sa, ce=ce, se=se, dpo_az=ce * (soy * ca - sox * sa) * inv_o,
-                      dpo_el=(ce * soz - se * hx_o) * inv_o, k_beta=-1.0 / (beta * beta))
-        return ax
+            inv_o = np.float32(1.0) / np.sqrt(np.float32(1.0) - a_o * a_o)
+            columns.update(ca=ca, sa=sa, ce=ce, se=se, beta=beta, dpo_az=ce * (so[:, 1] * ca - so[:, 0] * sa) * inv_o,
+                           dpo_el=(ce * so[:, 2] - se * hx_o) * inv_o, k_beta=np.float32(-1.0) / (beta * beta))
+        names = list(columns)
+        table = self.Float(np.ascontiguousarray(np.stack([columns[k] for k in names], -1), np.float32).reshape(-1))
+        at = pixel * len(names)
+        return {k: self.dr.gather(self.Float, table, at + i) for i, k in enumerate(names)}
 
     def _lobe_at(self, sx, sy, sz, ax, gradient=False):
         """lobe, psi_h (and with ``gradient`` d lobe / d(az, el, log beta)) of one sample per lane."""
@@ -168,10 +175,8 @@ class DrJitBackend:
         dr = self.dr
         pixels = max(np.size(azimuth), np.size(elevation), np.size(log_beta), s_out.shape[0], s_in.shape[0])
         n = s_in.shape[1]
-        ax = self._axis(s_out, azimuth, elevation, log_beta, pixels, False)
         index = dr.arange(self.UInt32, pixels * n)
-        pixel = index // n
-        ax = {k: dr.gather(self.Float, v, pixel) for k, v in ax.items()}
+        ax = self._axis(s_out, azimuth, elevation, log_beta, pixels, False, index // n)
         shared = s_in.shape[0] == 1 and pixels > 1
         at = index % n if shared else index
         sx, sy, sz = (dr.gather(self.Float, self._plane(s_in[..., k], pixels)[0], at) for k in range(3))
@@ -213,7 +218,7 @@ class DrJitBackend:
     def lm_system(self, s_in, s_out, t_io, signal, azimuth, elevation, log_beta, weights=None):
         dr = self.dr
         pixels, n = signal.shape[:2]
-        ax = self._axis(s_out, azimuth, elevation, log_beta, pixels, True)
+        ax = self._axis(s_out, azimuth, elevation, log_beta, pixels, True, dr.arange(self.UInt32, pixels))
         planes = self._planes(s_in, t_io, signal, weights, pixels)
         pairs = [(i, j) for i in range(5) for j in range(i, 5)]
 

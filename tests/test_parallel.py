@@ -40,7 +40,7 @@ def test_processes_give_the_one_process_maps(capture, tmp_path):
     # Through the command line: `python -m fitter` has no __main__ guard, which the
     # spawned workers must not re-run (fitter.pipeline.workers hides it while they start).
     proc = subprocess.run([sys.executable, "-m", "fitter", "fit", str(capture), "-o", str(tmp_path / "maps"),
-                           "--fast", "--processes", "2", "--chunk-pixels", "96", "-q"],
+                           "--fast", "--processes", "2", "--chunk-pixels", "96", "--backend", "numpy", "-q"],
                           cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr
     maps = formats.load_maps(tmp_path / "maps")

@@ -248,3 +248,21 @@ def test_cuda_missing_is_one_line_and_exit_1(small_capture, tmp_path):
     result = _fit_cli(small_capture, tmp_path / "maps", "cuda", {})
     assert result.returncode == 1
     assert len(result.stderr.strip().splitlines()) == 1 and "--backend cuda" in result.stderr
+
+
+def test_reference_weights_are_whitening():
+    """Weighted sums (weights w) are the unweighted sums of the data whitened by sqrt(w): the
+    signal and T (so both bases) times sqrt(w), as issue 17's robust refits whiten a band."""
+    s_in, s_out, t_io, signal, (az, el, lb), w = random_band(pixels=400)
+    root = np.sqrt(w)
+    white_signal, white_t = signal * root[..., None], t_io * root
+    pairs = [(REFERENCE.colour_sums(s_in, s_out, t_io, signal, az, el, lb, w),
+              REFERENCE.colour_sums(s_in, s_out, white_t, white_signal, az, el, lb)),
+             (REFERENCE.lm_system(s_in, s_out, t_io, signal, az, el, lb, w),
+              REFERENCE.lm_system(s_in, s_out, white_t, white_signal, az, el, lb)),
+             (REFERENCE.signal_stats(signal, t_io, w)[1:], REFERENCE.signal_stats(white_signal, white_t)[1:])]
+    widths = REFERENCE.width_sums(s_in, s_out, t_io, signal, az, el, (0.1,), w)[0]
+    pairs.append((widths, REFERENCE.width_sums(s_in, s_out, white_t, white_signal, az, el, (0.1,))[0]))
+    for weighted, whitened in pairs:
+        for a, b in zip(weighted, whitened):
+            assert_close("weighted vs whitened", a, b, 1e-5)

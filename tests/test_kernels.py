@@ -266,3 +266,17 @@ def test_reference_weights_are_whitening():
     for weighted, whitened in pairs:
         for a, b in zip(weighted, whitened):
             assert_close("weighted vs whitened", a, b, 1e-5)
+
+
+def test_two_fitting_threads_on_drjit_give_the_one_thread_maps(tmp_path):
+    """Dr.Jit kernels traced from two fitting threads of one process at once: the same maps, and
+    Dr.Jit's (the fitting threads do not fall back to NumPy, whose maps differ by rounding)."""
+    backend("llvm")
+    simulate_capture(tmp_path / "c", "oak", size=32)
+    maps = [pipeline.fit_capture(tmp_path / "c", None, fitting.FitOptions(),
+                                 run=pipeline.RunOptions(chunk_pixels=64, threads=threads, processes=1,
+                                                         backend=name))[0]
+            for threads, name in ((1, "llvm"), (2, "llvm"), (1, "numpy"))]
+    for name in formats.MAP_NAMES:
+        np.testing.assert_array_equal(getattr(maps[0], name), getattr(maps[1], name))
+    assert not np.array_equal(maps[1].fiber_color, maps[2].fiber_color)

@@ -1,6 +1,6 @@
 """Peak memory and time of a large fit (issue 6): the fitter and the simulator stream.
 
-    .venv/bin/python tests/bench/fit_large.py [--size 4096] [--lights 100] [--brackets 0] [--fast] [--tile K] [--no-fill]
+    .venv/bin/python tests/bench/fit_large.py [--size 4096] [--lights 100] [--brackets 0] [--fast] [--tile K] [--no-fill] [--backend numpy]
 
 Simulates (cached under out/bench/large-*) a SIZE x SIZE capture with LIGHTS
 LEDs on the 60 degree ring, one light at a time (half EXR, or with
@@ -40,11 +40,12 @@ if {step!r} == "simulate":
     extra = {{}}
 else:
     options = fitting.thesis_options(fill_matte={fill}) if {fast} else fitting.FitOptions(fill_matte={fill})
-    _, report = pipeline.fit_capture({capture!r}, {output!r}, options, keep_maps=False)   # as `fit -o` does
+    _, report = pipeline.fit_capture({capture!r}, {output!r}, options, keep_maps=False,   # as `fit -o` does
+                                     run=pipeline.RunOptions(backend={backend!r}))
     workers = report.get("parallel", {{"processes": 0, "worker_peak_rss_mb_max": 0}})
     extra = {{"pixels_per_second": report["pixels_per_second"], "read_s": report["timings"]["read_s"],
               "processes": workers["processes"], "parent_peak_rss_mb": round(peak_rss_mb(), 1),
-              "worker_peak_rss_mb": workers["worker_peak_rss_mb_max"]}}
+              "worker_peak_rss_mb": workers["worker_peak_rss_mb_max"], "backend": report["backend"]["name"]}}
 # A fit's peak is its parent's plus each worker's.
 peak = peak_rss_mb() + (extra.get("processes", 0) * extra.get("worker_peak_rss_mb", 0))
 print(json.dumps({{"step": {step!r}, "seconds": round(time.perf_counter() - start, 1),
@@ -60,6 +61,8 @@ def main():
     parser.add_argument("--fast", action="store_true", help="thesis method only (fit --fast)")
     parser.add_argument("--no-fill", action="store_true", help="fit without the whole-image matte fill")
     parser.add_argument("--tile", type=int, default=1, help="repeat a (SIZE/K)^2 simulated capture K x K")
+    parser.add_argument("--backend", default="numpy", choices=("numpy", "llvm", "cuda", "auto"),
+                        help="the fit's kernels (fitter.kernels); a GPU's figure: --backend cuda")
     args = parser.parse_args()
     capture = ROOT / "out" / "bench" / f"large-{args.size}-{args.lights}-b{args.brackets}"
     if args.tile > 1:
@@ -70,7 +73,7 @@ def main():
     for step in steps + ["fit"]:
         code = STEP.format(root=str(ROOT), step=step, size=args.size, lights=args.lights,
                            brackets=args.brackets, fast=args.fast, capture=str(capture), fill=not args.no_fill,
-                           output=str(capture.with_name(capture.name + "-maps")))
+                           output=str(capture.with_name(capture.name + "-maps")), backend=args.backend)
         result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
         if result.returncode:
             sys.exit(f"{step} failed:\n{result.stderr}")

@@ -78,7 +78,7 @@ from fitter import fitting, pipeline
 from fitter.pipeline import peak_rss_mb
 options = fitting.thesis_options() if {fast} else fitting.FitOptions()
 start = time.perf_counter()
-_, report = pipeline.fit_capture({capture!r}, {output!r}, options, keep_maps=False, force=True,
+_, report = pipeline.fit_capture({capture!r}, {output!r}, options, keep_maps=False,
                                  run=pipeline.RunOptions(backend={backend!r}))
 seconds = time.perf_counter() - start
 workers = report.get("parallel", {{"processes": 0, "worker_peak_rss_mb_max": 0}})

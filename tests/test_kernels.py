@@ -280,3 +280,14 @@ def test_two_fitting_threads_on_drjit_give_the_one_thread_maps(tmp_path):
     for name in formats.MAP_NAMES:
         np.testing.assert_array_equal(getattr(maps[0], name), getattr(maps[1], name))
     assert not np.array_equal(maps[1].fiber_color, maps[2].fiber_color)
+
+
+def test_worker_processes_report_the_backend_they_used(small_capture, tmp_path):
+    """With worker processes, auto is resolved in each worker (the parent only probes); the
+    report names the backend the workers ran, and --backend numpy keeps them on NumPy."""
+    expected = "llvm" if kernels.available("llvm")[0] else "numpy"
+    for requested, name in (("auto", expected), ("numpy", "numpy")):
+        _, report = pipeline.fit_capture(small_capture, tmp_path / requested, fitting.thesis_options(),
+                                         run=pipeline.RunOptions(processes=2, chunk_pixels=64, backend=requested))
+        assert report["parallel"]["processes"] == 2
+        assert report["backend"]["name"] == name and report["backend"]["requested"] == requested

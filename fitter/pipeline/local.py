@@ -4,6 +4,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import time
 
 from .. import formats
@@ -35,7 +36,12 @@ def fit_capture(capture_dir, maps_dir=None, options=None, progress=null_progress
         formats.check_output_folder(maps_dir, capture.input_paths(), force)
     rings = prepare_rings(capture)
     workers = workers_module.worker_count(capture, run_options)
+    requested = run_options.backend
     run_options, backend = resolve_backend(run_options, load=workers == 1)
+    if workers > 1 and requested == "auto":
+        # Each worker resolves auto itself (Dr.Jit where it loads there, else NumPy); the report
+        # names what they used.
+        run_options = dataclasses.replace(run_options, backend="auto")
     check_capture(capture, run_options, workers, keep_maps or maps_dir is None)
 
     def run(sink):
@@ -44,6 +50,9 @@ def fit_capture(capture_dir, maps_dir=None, options=None, progress=null_progress
         else:
             stats = fit_rows(capture, 0, capture.height, options, progress, rings, sink=sink, run=run_options)[1]
         stats["timings"]["total_s"] = time.perf_counter() - start
+        used = stats.pop("backends", None)
+        if used:
+            backend["name"] = "+".join(sorted(used))
         stats.setdefault("report_extra", {})["backend"] = backend
         return stats
 

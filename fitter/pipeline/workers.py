@@ -322,6 +322,7 @@ def fit_rows_in_processes(capture, options, run, workers, progress, sink):
                         worker.give(todo, folder, options)      # it fits the next tile while this one is stored
                         sink.store(r0, maps)
                         sinks.add_stats(stats, part)
+                        stats.setdefault("backends", set()).add(part.get("backend", "numpy"))
                         worker_peaks.append(part["peak_rss_mb"])
                         rows_done[r0] = r1 - r0
             progress(min(capture.height, sum(rows_done.values())), capture.height, "fit")

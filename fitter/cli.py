@@ -175,8 +175,6 @@ def fit_options(args):
 
 def cmd_fit(args):
     options, run = fit_options(args)
-    if run.backend != "auto":
-        pipeline.resolve_backend(run, load=False)   # a backend that cannot run here: one line, exit 1, before any work
     if args.scheduler or args.workers:
         from .pipeline import distributed
         _, report = distributed.fit_capture_distributed(args.capture, args.output, options,

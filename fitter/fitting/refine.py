@@ -28,6 +28,7 @@ class BandData:
     s_out: np.ndarray
     t_io: np.ndarray
     diffuse_basis: np.ndarray
+    coat: np.ndarray = None      # (P or 1, n): the clear coat taken off the signal (its noise stays), or None
     weights: np.ndarray = None
 
     def subset(self, index):
@@ -35,7 +36,7 @@ class BandData:
         pixels = self.signal.shape[0]
         pick = lambda a: None if a is None else (take_pixels(a, index) if a.shape[0] == pixels else a)  # noqa: E731
         return BandData(take_pixels(self.signal, index), self.energy[index], pick(self.s_in), pick(self.s_out),
-                        pick(self.t_io), pick(self.diffuse_basis), pick(self.weights))
+                        pick(self.t_io), pick(self.diffuse_basis), pick(self.coat), pick(self.weights))
 
 
 @dataclasses.dataclass

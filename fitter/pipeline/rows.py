@@ -111,7 +111,9 @@ def _fit_rows(capture, row_begin, row_end, options=None, progress=null_progress,
     keep = sink is None
     sink = sinks.MemorySink(height, width, row_begin) if keep else sink
     steps = {"pixels": 0, "irls_steps_sum": 0.0, "refine_steps_sum": 0.0,   # running sums, not per pixel
-             "fitted_pixels": 0, "no_signal_pixels": 0}
+             "fitted_pixels": 0, "no_signal_pixels": 0, "lobe_rejected_pixels": 0, "dropped_samples": 0,
+             "pixels_with_dropped": 0, "noise_relative_sum": 0.0, "noise_read_sum": 0.0,
+             "dropped_per_light": np.zeros(n, np.int64)}
     stride = smooth_stride(capture)
 
     def fit_one(stack, mask, band_begin, band_end):
@@ -133,7 +135,8 @@ def _fit_rows(capture, row_begin, row_end, options=None, progress=null_progress,
                 signal[..., c] -= coat
         elif options.subtract_coat:
             signal = _subtract_coat(signal, geom, capture.ior, options, width)
-        band = _fit_masked(signal, geom, capture.ior, rings, options, mask, width)
+        # Photographs (radiance, also under a white reference) are over the flat cosine: a normal shows.
+        band = _fit_masked(signal, geom, capture.ior, rings, options, mask, width, capture.values == "radiance")
         # No signal: nothing positive to fit in any photograph, so both colours are zero.
         dark = (band.diffuse.max(axis=1) <= 0) & (band.fiber_color.max(axis=1) <= 0)
         fitted = band.diffuse.shape[0] if mask is None else int(mask.sum())
@@ -147,6 +150,12 @@ def _fit_rows(capture, row_begin, row_end, options=None, progress=null_progress,
         steps["refine_steps_sum"] += float(band.refine_steps.sum())
         steps["fitted_pixels"] += fitted
         steps["no_signal_pixels"] += dark_count
+        steps["lobe_rejected_pixels"] += int(band.lobe_rejected.sum())
+        steps["dropped_samples"] += int(band.dropped.sum())
+        steps["pixels_with_dropped"] += int((band.dropped > 0).sum())
+        steps["noise_relative_sum"] += float(band.noise[:, 0].sum())
+        steps["noise_read_sum"] += float(band.noise[:, 1].sum())
+        steps["dropped_per_light"] = steps["dropped_per_light"] + band.dropped_mask.sum(0)
         timings["fit_s"] += seconds
         progress(band_end - row_begin, height, "fit")
 

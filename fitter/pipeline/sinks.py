@@ -26,10 +26,11 @@ from ..fitting.options import FIT_CASE_NAMES as CASE_NAMES, FIT_DIFFUSE
 from ..fitting.matte import BlockSums, fill_unobserved
 
 
-CHANNELS = {"diffuse": 3, "fiber_color": 3, "fiber_direction": 3, "highlight_width": 1, "fit_case": 1, "fit_error": 1}
+CHANNELS = {"diffuse": 3, "fiber_color": 3, "fiber_direction": 3, "highlight_width": 1, "fit_case": 1, "fit_error": 1,
+            "dropped_samples": 1, "normal": 3}
 
 
-EXTRA = (("fit_case", 1), ("fit_error", 1))
+EXTRA = (("fit_case", 1), ("fit_error", 1), ("dropped_samples", 1), ("normal", 3))
 
 
 SAMPLE_PIXELS = 1 << 18
@@ -123,9 +124,56 @@ def build_report(capture, stats, options, ring_count, report_stats):
         "refine_accepted_steps_mean": stats["refine_steps_sum"] / max(stats["pixels"], 1),
     }
     report.update(report_stats.report())
+    report["model_selection"] = model_selection_report(capture, stats, options)
+    report["robust"] = robust_report(capture, stats, options)
     report.update(stats.get("report_extra", {}))
     report["warnings"] = report.get("warnings", []) + signal_warnings(capture, stats) + steep_warnings(capture, report)
     return report
+
+
+def model_selection_report(capture, stats, options):
+    """report.json's ``model_selection``: how diffuse and fiber pixels were told apart (fitting/select.py)."""
+    n = len(capture.lights)
+    if not options.select_lobe:
+        return {"test": "none", "rule": "a pixel is diffuse where the fitted fiber highlight adds < 5%"}
+    samples = 3 * n
+    return {"test": "BIC", "samples_per_pixel": samples,
+            "rule": (f"the lobe is kept where N ln(rss_diffuse / rss_lobe) > {options.selection_penalty:g} * 6 ln N "
+                     f"(N = {samples} samples, 6 extra unknowns: threshold {options.selection_penalty * 6 * math.log(samples):.1f}); "
+                     "else the pixel is diffuse with k_f = 0 and no fiber axis"),
+            "lobe_rejected_pixels": int(stats.get("lobe_rejected_pixels", 0)),
+            "lobe_rejected_share": float(stats.get("lobe_rejected_pixels", 0) / max(stats.get("fitted_pixels", 0), 1))}
+
+
+def robust_report(capture, stats, options):
+    """report.json's ``robust``: the weights, the noise estimated from the data and what was dropped."""
+    if options.robust_iterations <= 0:
+        return {"weights": "none"}
+    fitted = max(stats.get("fitted_pixels", 0), 1)
+    return {"weights": ("Tukey biweight (c = 4.685) on residual / (expected noise x the pixel's robust spread)"
+                        + (", times 1 / expected noise variance" if options.noise_weights else "")),
+            "iterations": options.robust_iterations,
+            "noise_model": "sigma^2 = a m^2 + b / cos(theta_i)^2, a and b from each pixel's residuals",
+            "noise_relative_mean": stats.get("noise_relative_sum", 0.0) / fitted,
+            "noise_read_mean": stats.get("noise_read_sum", 0.0) / fitted,
+            "dropped_samples": int(stats.get("dropped_samples", 0)),
+            "dropped_share": float(stats.get("dropped_samples", 0) / (fitted * len(capture.lights))),
+            "pixels_with_dropped_share": float(stats.get("pixels_with_dropped", 0) / fitted),
+            "map": "dropped_samples", **light_report(capture, stats)}
+
+
+LIGHT_DROPPED_SHARE = 0.5      # a light whose samples were dropped in more than this share of the pixels
+
+
+def light_report(capture, stats):
+    """``lights_used`` and ``lights_dropped`` (indices into the capture's lights) and each light's
+    share of dropped samples: a light dropped in most pixels (behind the relief, saturated, a
+    wrong position or intensity) is named, so a person can check it."""
+    per_light = np.asarray(stats.get("dropped_per_light", np.zeros(len(capture.lights))), np.float64)
+    share = per_light / max(stats.get("fitted_pixels", 0), 1)
+    dropped = [int(k) for k in np.flatnonzero(share > LIGHT_DROPPED_SHARE)]
+    return {"lights_used": [k for k in range(len(capture.lights)) if k not in dropped], "lights_dropped": dropped,
+            "light_dropped_share": [round(float(v), 4) for v in share]}
 
 
 def _write_report(folder, report):
@@ -140,16 +188,21 @@ def _write_report(folder, report):
 def empty_stats():
     """Fit statistics to add tiles' stats to (:func:`add_stats`)."""
     return {"timings": {"read_s": 0.0, "fit_s": 0.0}, "pixels": 0, "irls_steps_sum": 0.0,
-            "refine_steps_sum": 0.0, "saturated_samples": 0, "fitted_pixels": 0, "no_signal_pixels": 0}
+            "refine_steps_sum": 0.0, "saturated_samples": 0, "fitted_pixels": 0, "no_signal_pixels": 0,
+            "lobe_rejected_pixels": 0, "dropped_samples": 0, "pixels_with_dropped": 0,
+            "noise_relative_sum": 0.0, "noise_read_sum": 0.0}
 
 
 def add_stats(total, part):
     """Add one tile's fit_rows stats; timings add up to CPU seconds over workers, not wall time."""
     for key in ("pixels", "irls_steps_sum", "refine_steps_sum", "saturated_samples", "fitted_pixels",
-                "no_signal_pixels"):
+                "no_signal_pixels", "lobe_rejected_pixels", "dropped_samples", "pixels_with_dropped",
+                "noise_relative_sum", "noise_read_sum"):
         total[key] += part.get(key, 0)
     for key, value in part["timings"].items():
         total["timings"][key] = total["timings"].get(key, 0.0) + value
+    if "dropped_per_light" in part:
+        total["dropped_per_light"] = total.get("dropped_per_light", 0) + np.asarray(part["dropped_per_light"])
 
 
 def collect(capture, maps_dir, keep_maps, options, ring_count, run, force=False):
@@ -160,7 +213,7 @@ def collect(capture, maps_dir, keep_maps, options, ring_count, run, force=False)
         sink = MemorySink(capture.height, capture.width)
         return sink.finish(capture, run(sink), options, ring_count, maps_dir, force)
     with formats.atomic_folder(maps_dir, capture.input_paths(), force) as staging:
-        sink = StreamSink(staging, capture.height, capture.width, options.fill_matte)
+        sink = StreamSink(staging, capture.height, capture.width, options.fill_matte, options.fill_share)
         try:
             stats = run(sink)
         except BaseException:
@@ -187,10 +240,12 @@ class MemorySink:
         report_stats.add(0, out)
         report = build_report(capture, stats, options, ring_count, report_stats)
         if options.fill_matte:
-            fill_unobserved(out["fiber_direction"], out["highlight_width"], out["fit_case"] != FIT_DIFFUSE)
+            fill_unobserved(out["fiber_direction"], out["highlight_width"], out["fit_case"] != FIT_DIFFUSE,
+                            share=options.fill_share)
         maps = formats.WoodMaps(out["diffuse"], out["fiber_color"], out["fiber_direction"], out["highlight_width"],
                                 capture.pixel_pitch_m, capture.ior,
-                                extra={"fit_case": out["fit_case"], "fit_error": out["fit_error"]},
+                                extra={"fit_case": out["fit_case"], "fit_error": out["fit_error"],
+                                       "dropped_samples": out["dropped_samples"], "normal": out["normal"]},
                                 info={"fit_report": "report.json"})
         if maps_dir is not None:
             peak = report_stats.fiber_peak()     # as StreamSink does
@@ -204,13 +259,13 @@ class StreamSink:
     """Bands written to raw per-map files in ``staging`` (a folder from formats.atomic_folder),
     in any order; :meth:`finish` turns them into the maps folder band by band."""
 
-    def __init__(self, staging, height, width, fill=True):
+    def __init__(self, staging, height, width, fill=True, share=0.0):
         self.staging, self.height, self.width = staging, height, width
         self.raw = staging / ".raw"
         self.raw.mkdir()
         self.files = {name: os.open(self.raw / name, os.O_RDWR | os.O_CREAT, 0o600) for name in CHANNELS}
         self.report_stats = ReportStats(height, width)
-        self.blocks = BlockSums(height, width) if fill else None
+        self.blocks = BlockSums(height, width, share=share) if fill else None
 
     def _row_bytes(self, name):
         return self.width * CHANNELS[name] * 4

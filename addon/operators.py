@@ -272,13 +272,18 @@ class WOODSCAN_OT_fit(bpy.types.Operator, _Settings, jobs.LongOperator):
         capture = formats.load_capture(capture_dir)  # bad input fails here, before any thread starts
         iterations = 0 if self.setting(context, "fast") else self.setting(context, "refine_iterations")
         formats.check_output_folder(maps_dir, capture.input_paths())   # the -o rules, before any work
+        addon = context.preferences.addons.get(__package__)
+        llvm = bpy.path.abspath(addon.preferences.llvm_path) if addon is not None and addon.preferences.llvm_path else ""
+        if llvm:                          # read when Dr.Jit is first loaded (fitter.kernels), once a session
+            os.environ["DRJIT_LIBLLVM_PATH"] = llvm
         return {"capture": capture, "maps_dir": maps_dir,
                 "options": fitting.thesis_options() if iterations == 0 else fitting.FitOptions(refine_iterations=iterations)}
 
     def _fit(self, params, progress):
         # The maps go to the folder band by band: Blender's memory stays that of a band.
+        # Kernels: Dr.Jit LLVM where drjit imports and libLLVM 19 loads, NumPy otherwise (docs/kernels.md).
         return pipeline.fit_capture(params["capture"], params["maps_dir"], params["options"], progress=progress,
-                               keep_maps=False)
+                                    keep_maps=False, run=pipeline.RunOptions(backend="auto"))
 
     def start(self, context, params):
         return jobs.ThreadJob(lambda progress: self._fit(params, progress))

@@ -140,7 +140,8 @@ def cmd_simulate(args):
 
 def fit_options(args):
     """(the method's FitOptions, the RunOptions) of ``fit``'s arguments."""
-    run = pipeline.RunOptions(chunk_pixels=args.chunk_pixels, threads=args.threads, processes=args.processes)
+    run = pipeline.RunOptions(chunk_pixels=args.chunk_pixels, threads=args.threads, processes=args.processes,
+                              backend=args.backend)
     if args.fast:
         return fitting.thesis_options(), run
     return fitting.FitOptions(refine_iterations=args.iterations, estimate_gains=args.estimate_gains), run
@@ -160,7 +161,8 @@ def cmd_fit(args):
     _warn(args, report)
     cases = ", ".join(f"{k} {100 * v:.1f}%" for k, v in report["fit_cases"].items())
     _say(args, f"wrote {args.output}: {report['width']} x {report['height']} in {report['timings']['total_s']:.1f} s "
-               f"({report['pixels_per_second']:.0f} px/s, read {report['timings']['read_s']:.1f} s); {cases}")
+               f"({report['pixels_per_second']:.0f} px/s, read {report['timings']['read_s']:.1f} s); {cases}; "
+               f"kernels {report['backend']['name']}")
 
 
 def cmd_from_lp(args):
@@ -368,6 +370,8 @@ def build_parser():
                    help="worker processes (default: one per core from a quarter megapixel; 1: one process)")
     p.add_argument("--scheduler", default=None, help="Dask scheduler address: fit tiles on that cluster")
     p.add_argument("--workers", type=int, default=0, help="fit tiles on a local Dask cluster of N workers")
+    p.add_argument("--backend", choices=("auto", "numpy", "llvm", "cuda"), default="auto",
+                   help="the fit's kernels (Dr.Jit llvm/cuda or numpy); auto: llvm where libLLVM 19 loads")
     p.set_defaults(func=cmd_fit)
 
     p = sub.add_parser("from-lp", help="RTI light file (.lp) and its images -> capture folder")

@@ -9,8 +9,8 @@ import math
 
 import numpy as np
 
-from .. import model
-from .colours import diffuse_moments, grey_signal, signal_energy, solve_colours
+from .. import kernels, model
+from .colours import _dot_rows, _project, diffuse_moments, grey_signal, signal_energy, solve_colours, solve_sums
 from .irls import irls_gaussian, sorted_indices
 from .lobe import lobe_and_gradient
 from .options import (BETA_RANGE, ELEVATION_LIMIT, FIT_DIFFUSE, FIT_ONE_LOBE, FIT_TWO_LOBES, NO_FIBER_AXIS,
@@ -201,8 +201,9 @@ def _fit_in_frame(signal, geom, coat, ior, rings, options, width=None, start=Non
             level = np.percentile(grey / np.maximum(diffuse_basis, 1e-30), 50, axis=-1, keepdims=True)
             grey = np.where(shadow, level * diffuse_basis, grey).astype(np.float32)
             signal, t_io, diffuse_basis = signal * lit[..., None], t_io * lit, diffuse_basis * lit
-    energy = signal_energy(signal)
-    moments = diffuse_moments(signal, diffuse_basis)          # shared by every start's colour fit
+    # The energy and the diffuse moments shared by every start's colour fit (fitter.kernels).
+    _, energy, dd, dy = kernels.active().signal_stats(signal, t_io)
+    moments = (dd, dy)
     if start is None:
         params, k_d, k_f, rss, lobe, psi_h, fiber_basis, irls_steps = _search(
             signal, grey, energy, moments, s_in, s_out, t_io, diffuse_basis, rings, options)
@@ -293,6 +294,8 @@ def _search(signal, grey, energy, moments, s_in, s_out, t_io, diffuse_basis, rin
     sy = s_orbit[..., 1] + s_out[:, None, 1]
     q = np.broadcast_to(s_orbit[..., 2].mean(axis=-1), y.shape[:1]) + s_out[:, 2]
     best = None
+    kern = kernels.active()
+    single = len(candidates) * (1 + len(options.elevation_starts_deg)) == 1
     for azimuth in candidates:
         x = sx * np.cos(azimuth).astype(np.float32)[:, None] + sy * np.sin(azimuth).astype(np.float32)[:, None]
         mu, sigma, amplitude, steps = irls_gaussian(x, y, options.irls_iterations, options.irls_tolerance,
@@ -306,11 +309,18 @@ def _search(signal, grey, energy, moments, s_in, s_out, t_io, diffuse_basis, rin
         # IRLS extrapolates the elevation poorly; a few fixed elevations compete with it.
         starts = [elevation] + [np.full_like(elevation, math.radians(e)) for e in options.elevation_starts_deg]
         for start in starts:
-            lobe, _, psi_h = lobe_and_gradient(s_in, s_out, azimuth, start, np.log(beta), gradient=False)
-            fiber_basis = t_io * lobe
-            k_d, k_f, rss = solve_colours(signal, diffuse_basis, fiber_basis, energy, moments=moments)
+            if single:                      # the thesis method: one trial, whose lobe is kept
+                lobe, psi_h = kern.lobe(s_in, s_out, azimuth, start, np.log(beta))
+                fiber_basis = t_io * lobe
+                sums = (_dot_rows(fiber_basis, fiber_basis, len(grey)), _dot_rows(diffuse_basis, fiber_basis, len(grey)),
+                        _project(fiber_basis, signal))
+            else:                           # the fused lobe and colour sums (fitter.kernels)
+                sums = kern.colour_sums(s_in, s_out, t_io, signal, azimuth, start, np.log(beta))
+            k_d, k_f, rss = solve_sums(moments[0], moments[1], sums, energy)
             trial = dict(azimuth=azimuth, elevation=start, log_beta=np.log(beta), k_d=k_d, k_f=k_f, rss=rss,
-                         steps=steps, lobe=lobe, psi_h=psi_h, fiber_basis=fiber_basis)
+                         steps=steps)
+            if single:
+                trial.update(lobe=lobe, psi_h=psi_h, fiber_basis=fiber_basis)
             if best is None:
                 best = trial
             else:
@@ -324,8 +334,7 @@ def _search(signal, grey, energy, moments, s_in, s_out, t_io, diffuse_basis, rin
     if "lobe" in best:                                      # one trial only (the thesis method)
         lobe, psi_h, fiber_basis = best["lobe"], best["psi_h"], best["fiber_basis"]
     else:
-        lobe, _, psi_h = lobe_and_gradient(s_in, s_out, best["azimuth"], best["elevation"], best["log_beta"],
-                                           gradient=False)
+        lobe, psi_h = kern.lobe(s_in, s_out, best["azimuth"], best["elevation"], best["log_beta"])
         fiber_basis = None
     return params, k_d, k_f, rss, lobe, psi_h, fiber_basis, best["steps"]
 

@@ -13,7 +13,7 @@ from ..fitting.rings import prepare_rings
 from ..progress import null_progress
 from . import gains, sinks, workers as workers_module
 from .options import RunOptions
-from .rows import check_capture, fit_rows
+from .rows import check_capture, fit_rows, resolve_backend
 
 
 def resolved_options(capture, options):
@@ -46,6 +46,12 @@ def fit_capture(capture_dir, maps_dir=None, options=None, progress=null_progress
     options = resolved_options(capture, options)
     rings = prepare_rings(capture)
     workers = workers_module.worker_count(capture, run_options)
+    requested = run_options.backend
+    run_options, backend = resolve_backend(run_options, load=workers == 1)
+    if workers > 1 and requested == "auto":
+        # Each worker resolves auto itself (Dr.Jit where it loads there, else NumPy); the report
+        # names what they used.
+        run_options = dataclasses.replace(run_options, backend="auto")
     check_capture(capture, run_options, workers, keep_maps or maps_dir is None)
     options = gains.with_gains(capture, options, rings)
 
@@ -55,6 +61,10 @@ def fit_capture(capture_dir, maps_dir=None, options=None, progress=null_progress
         else:
             stats = fit_rows(capture, 0, capture.height, options, progress, rings, sink=sink, run=run_options)[1]
         stats["timings"]["total_s"] = time.perf_counter() - start
+        used = stats.pop("backends", None)
+        if used:
+            backend["name"] = "+".join(sorted(used))
+        stats.setdefault("report_extra", {})["backend"] = backend
         return stats
 
     return sinks.collect(capture, maps_dir, keep_maps, options, len(rings), run, force)

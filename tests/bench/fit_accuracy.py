@@ -1,6 +1,6 @@
 """Accuracy of the fitter against the truth on simulated captures (issue 2, section 6; issue 16).
 
-    .venv/bin/python tests/bench/fit_accuracy.py [--size 96] [--wood-size 128] [--noise 0.02] [--cases wood]
+    .venv/bin/python tests/bench/fit_accuracy.py [--size 96] [--wood-size 128] [--noise 0.02] [--cases wood] [--backend numpy]
 
 Two kinds of case. The regression rows are the noise generator's presets
 (synth.NOISE_PRESETS: smooth maps, matte stains) at 10 um, --size pixels, the
@@ -9,7 +9,8 @@ rows the method's targets were set on. The wood rows are the anatomical presets
 the centre of the preset's 10 x 10 cm board, scored over every pixel with a fiber
 highlight and split by pixel class (pores, rays, clear wood below and above 12
 degrees of fiber elevation). --cases picks rows: "noise", "wood", or names
-(comma-separated substrings of the case names).
+(comma-separated substrings of the case names). --backend: the fit's kernels (fitter.kernels;
+default numpy, the reference).
 
 Each case simulates a preset under 100 LEDs on one ring at 60 degrees (one case adds a
 second ring) with the given noise, fits it with the thesis method alone (--fast) and with the
@@ -88,7 +89,7 @@ def split(maps, truth, region, classes, seen):
     return out
 
 
-def run(cases, size, wood_size, noise, seed, workdir):
+def run(cases, size, wood_size, noise, seed, workdir, backend="numpy"):
     rows = []
     for name, (preset, rig_options, pitch, region_kind) in cases.items():
         anatomical = name in WOOD_CASES
@@ -107,7 +108,7 @@ def run(cases, size, wood_size, noise, seed, workdir):
         classes = pixel_classes(preset, seed, n, truth) if anatomical else None
         for method, options in METHODS.items():
             start = time.perf_counter()
-            maps, report = pipeline.fit_capture(capture, None, options)
+            maps, report = pipeline.fit_capture(capture, None, options, run=pipeline.RunOptions(backend=backend))
             row = {"case": name, "method": method, "size": n, "pitch_m": truth.pixel_pitch_m,
                    "seconds": round(time.perf_counter() - start, 2)}
             row.update(evaluate.score(maps, truth, region))
@@ -174,12 +175,13 @@ def main():
     parser.add_argument("--noise", type=float, default=0.02)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--cases", default="all", help="all | noise | wood | comma-separated parts of case names")
+    parser.add_argument("--backend", choices=("numpy", "llvm", "cuda", "auto"), default="numpy")
     args = parser.parse_args()
     cases = pick(args.cases)
     with tempfile.TemporaryDirectory(prefix="woodscan-accuracy-") as workdir:
-        rows = run(cases, args.size, args.wood_size, args.noise, args.seed, workdir)
+        rows = run(cases, args.size, args.wood_size, args.noise, args.seed, workdir, args.backend)
     print(f"noise presets {args.size} x {args.size} at 10 um, wood presets {args.wood_size} x {args.wood_size} "
-          f"at their pitch; noise {args.noise}, 100 LEDs at 60 degrees, seed {args.seed}\n")
+          f"at their pitch; noise {args.noise}, 100 LEDs at 60 degrees, seed {args.seed}, kernels {args.backend}\n")
     print(table(rows))
     if any("classes" in r for r in rows):
         print()

@@ -3,6 +3,7 @@ demo, report, view, mitsuba, tile."""
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import sys
@@ -142,9 +143,8 @@ def fit_options(args):
     """(the method's FitOptions, the RunOptions) of ``fit``'s arguments."""
     run = pipeline.RunOptions(chunk_pixels=args.chunk_pixels, threads=args.threads, processes=args.processes,
                               backend=args.backend)
-    if args.fast:
-        return fitting.thesis_options(), run
-    return fitting.FitOptions(refine_iterations=args.iterations, estimate_gains=args.estimate_gains), run
+    options = fitting.thesis_options() if args.fast else fitting.FitOptions(refine_iterations=args.iterations)
+    return dataclasses.replace(options, estimate_gains=args.estimate_gains), run
 
 
 def cmd_fit(args):

@@ -51,6 +51,16 @@ def test_fit_writes_spec_maps(capture, tmp_path):
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]   # no staging folders left
 
 
+@pytest.mark.parametrize("fast", [False, True])
+def test_fit_estimate_gains_reaches_the_fit(capture, tmp_path, fast):
+    """--estimate-gains, with and without --fast: the report carries one gain triple per light."""
+    assert main(["fit", str(capture), "-o", str(tmp_path / "maps"), "-q", "--estimate-gains"]
+                + (["--fast"] if fast else [])) == 0
+    report = json.loads((tmp_path / "maps" / "report.json").read_text())
+    assert report["light_gains"]["source"] == "estimated from the data"
+    assert np.array(report["light_gains"]["gains"]).shape == (36, 3)
+
+
 def test_render_and_info(capture, tmp_path):
     assert main(["render", str(capture / "truth"), "-o", str(tmp_path / "r.exr"), "--azimuth", "30", "-q"]) == 0
     image = formats.read_image(tmp_path / "r.exr")

@@ -41,9 +41,9 @@ def test_pooling_keeps_a_curly_figure(tmp_path):
     assert s["fiber_deg_p95"] <= 0.5 and s["anyview_under_5pct"] >= 0.98
 
 
-def test_thesis_method_has_no_tail_search():
+def test_thesis_method_has_no_tail_search_and_no_normals():
     options = fitting.thesis_options()
-    assert options.tail_elevations_deg == () and not options.pool_axes
+    assert options.tail_elevations_deg == () and not options.pool_axes and not options.fit_normals
 
 
 def test_anyview_rerender_error_sees_what_the_overhead_camera_misses():

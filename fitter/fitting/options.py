@@ -77,6 +77,9 @@ class FitOptions:
 
 def thesis_options(**overrides):
     """The thesis method alone (Algorithm 1, ``fit --fast``): one fold axis, the IRLS
-    elevation and width, linear colours; no extra starts, no tail search and no model refinement."""
+    elevation and width, linear colours; no extra starts, no tail search, no model refinement and
+    no per-pixel normal (its Gauss-Newton needs the refined lobe: on the thesis's lobe it takes up the
+    lobe's error, and costs several times the fast fit). The robust colours and the model
+    selection stay."""
     return FitOptions(**{"refine_iterations": 0, "axis_candidates": 1, "elevation_starts_deg": (),
-                        "tail_elevations_deg": (), "pool_axes": False, **overrides})
+                        "tail_elevations_deg": (), "pool_axes": False, "fit_normals": False, **overrides})

@@ -205,6 +205,21 @@ def test_using_restores_the_active_backend():
     assert kernels.active().name == "numpy"
 
 
+def test_a_fit_on_llvm_gives_mitsuba_its_thread_pool_back(tmp_path):
+    """The fit runs Dr.Jit on one thread; the pool is Mitsuba's too, and a Mitsuba render in a process
+    left at one thread deadlocks (drjit 1.5): the fit puts its size back."""
+    ok, why = kernels.available("llvm")
+    if not ok:
+        pytest.skip(why)
+    import drjit as dr
+    before = dr.thread_count()
+    simulate_capture(tmp_path / "cap", "oak", size=12)
+    for name in ("llvm", "numpy"):                 # a NumPy fit after it leaves the pool alone
+        pipeline.fit_capture(tmp_path / "cap", None, fitting.thesis_options(),
+                             run=pipeline.RunOptions(backend=name, processes=1, threads=1))
+        assert dr.thread_count() == before, name
+
+
 def _fit_cli(capture, out, backend, env_extra):
     env = {**os.environ, **env_extra}
     return subprocess.run([sys.executable, "-m", "fitter", "fit", str(capture), "-o", str(out), "--fast",

@@ -36,6 +36,8 @@ _lock = threading.Lock()
 _loaded = {}
 _active = None
 _threads = 1
+_pool_users = 0           # fits inside using() on a Dr.Jit LLVM backend now (their pool size is restored after)
+_pool_before = None
 
 
 def load(name):
@@ -108,15 +110,28 @@ def set_threads(count):
 
 @contextlib.contextmanager
 def using(name, threads=None):
-    """Run the enclosed code on backend ``name`` (or a backend object); yields the backend."""
-    global _active
+    """Run the enclosed code on backend ``name`` (or a backend object); yields the backend. Dr.Jit's
+    thread pool is Mitsuba's too: its size is put back on the way out (a Mitsuba render in a process
+    whose pool was left at one thread deadlocks in drjit 1.5)."""
+    global _active, _pool_users, _pool_before, _threads
     backend = load(name) if isinstance(name, str) else name
+    pooled = hasattr(backend, "thread_count") and backend.thread_count() is not None
+    if pooled:
+        with _lock:            # several fitting threads: the first in saves the size, the last out restores it
+            if _pool_users == 0:
+                _pool_before = backend.thread_count()
+            _pool_users += 1
     if threads is not None:
-        set_threads(threads)
-    elif hasattr(backend, "set_threads"):
+        _threads = max(1, int(threads))
+    if hasattr(backend, "set_threads"):                 # this backend only: a NumPy fit leaves the pool alone
         backend.set_threads(_threads)
     saved, _active = _active, backend
     try:
         yield backend
     finally:
         _active = saved
+        if pooled:
+            with _lock:
+                _pool_users -= 1
+                if _pool_users == 0:
+                    backend.set_threads(_pool_before)

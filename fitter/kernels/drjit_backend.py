@@ -54,13 +54,15 @@ class DrJitBackend:
         types = dr.llvm if name == "llvm" else dr.cuda
         self.dr, self.Float, self.Float64, self.UInt32 = dr, types.Float, types.Float64, types.UInt32
         self.description = f"drjit {dr.__version__} {name}" + (f" ({where})" if where else "")
-        self._threads = None
+
+    def thread_count(self):
+        """Threads of the LLVM backend's pool now (None for CUDA)."""
+        return self.dr.thread_count() if self.name == "llvm" else None
 
     def set_threads(self, count):
         """Threads of the LLVM backend's pool (one per worker process); CUDA ignores it."""
-        if self.name == "llvm" and count != self._threads:
+        if self.name == "llvm" and count != self.dr.thread_count():
             self.dr.set_thread_count(count)
-            self._threads = count
 
     # --- moving arrays -------------------------------------------------------------------------
     def _up(self, a):

@@ -12,7 +12,8 @@ Commands (``--help`` on each for every option and its default: the panel's,
              --camera-height --noise --bits --samples --save FILE.blend]
     fit      CAPTURE_DIR -o MAPS_DIR [--fast | --refine N]
     apply    MAPS_DIR -o OUT.blend [--blend IN.blend --objects A,B --variant osl|node_group --pack
-             --setup-render --slot N --asset ...]
+             --setup-render --slot N --asset --placement uv_metres|uv_fill|box --metres-per-uv M
+             --scale S --grain-rotation DEG --derepeat ...]
     export   MAPS_DIR -o SCENE_DIR [--preview | --blend IN.blend --objects A,B] [--spp N]
 
 Exit status 0 on success, 1 when an operator fails (its one-line error on
@@ -115,6 +116,15 @@ def build_parser():
     p.add_argument("--coat-weight", type=float, default=default("coat_weight"), help="clear coat weight")
     p.add_argument("--fiber-gain", type=float, default=default("fiber_gain"), help="fiber lobe gain")
     p.add_argument("--diffuse-gain", type=float, default=default("diffuse_gain"), help="diffuse gain")
+    p.add_argument("--placement", default=default("placement"), choices=choices("placement"),
+                   help="uv_metres: the scan at its real size over UVs in --metres-per-uv; uv_fill: one scan over "
+                        "UV 0..1; box: real size, projected along the object's axes (no UVs needed)")
+    p.add_argument("--metres-per-uv", type=float, default=default("metres_per_uv"),
+                   help="metres one UV unit spans on the meshes (uv_metres)")
+    p.add_argument("--scale", type=float, default=default("scale"), help="scan size over its real size")
+    p.add_argument("--grain-rotation", type=float, default=default("grain_rotation_deg"),
+                   help="grain rotation on the surface, degrees counter-clockwise")
+    p.add_argument("--derepeat", action="store_true", help="de-repetition: random-offset patches, blended")
     p.add_argument("--absolute-paths", action="store_true", help="image paths absolute, not relative")
     p.add_argument("--pack", action="store_true", help="pack the map images into the .blend")
     p.add_argument("--setup-render", action="store_true",
@@ -255,12 +265,14 @@ def _all_meshes():
 
 
 def _preview_plane():
-    """A 10 cm plane with UVs, a camera and a light: something to put the material on."""
+    """A 10 cm plane with UVs in metres (0..0.1), a camera and a light: something to put the material on."""
     import math
     import bpy
     bpy.ops.mesh.primitive_plane_add(size=0.1)
     plane = bpy.context.active_object
     plane.name = "Woodscan Preview"
+    for loop in plane.data.uv_layers.active.data:
+        loop.uv = (loop.uv[0] * 0.1, loop.uv[1] * 0.1)
     bpy.ops.object.camera_add(location=(0.0, -0.16, 0.16), rotation=(math.radians(45), 0.0, 0.0))
     bpy.context.scene.camera = bpy.context.active_object
     bpy.ops.object.light_add(type="POINT", location=(0.1, -0.05, 0.15))
@@ -321,6 +333,9 @@ def run(args):
                                            variant=args.variant, ior=args.ior,
                                            coat_roughness=args.coat_roughness, coat_weight=args.coat_weight,
                                            fiber_gain=args.fiber_gain, diffuse_gain=args.diffuse_gain,
+                                           placement=args.placement, metres_per_uv=args.metres_per_uv,
+                                           scale=args.scale, grain_rotation_deg=args.grain_rotation,
+                                           derepeat=args.derepeat,
                                            relative_paths=not args.absolute_paths, pack=args.pack,
                                            setup_render=args.setup_render, material_slot=args.slot,
                                            mark_asset=args.asset,

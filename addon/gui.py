@@ -1,7 +1,8 @@
 """The Woodscan tab of the 3D View sidebar, in the order an artist reads it:
 
-- Material (open): the scan to apply (Load Scan, its previews and report), the shader and its
-  settings, Apply Material, Make Seamless, Add to Asset Browser;
+- Material (open): the scan to apply (Load Scan, its previews and report), the shader, the
+  placement (UV in metres, UV fills the scan, box; scale, grain rotation, de-repetition) and the
+  shader's settings, Apply Material, Make Seamless, Add to Asset Browser;
 - Fit: a capture (Import Capture: an .lp file or a capture folder) -> the fit's own output folder;
 - Capture simulation (closed): Sample, Rig, Simulate, the synthetic capture for trying the method;
 - Export (closed): a Mitsuba 3 scene.
@@ -102,6 +103,14 @@ class WOODSCAN_PT_material(_Panel, bpy.types.Panel):
                 for i, part in enumerate(warning.split("; ")):
                     box.label(text=part, icon="ERROR" if i == 0 else "BLANK1")
                 box.operator(scan_ops.WOODSCAN_OT_setup_osl_render.bl_idname, icon="SCENE")
+        col = layout.column(align=True)
+        col.prop(settings, "placement")
+        row = col.row()
+        row.enabled = settings.placement == "uv_metres"
+        row.prop(settings, "metres_per_uv")
+        col.prop(settings, "scale")
+        col.prop(settings, "grain_rotation_deg")
+        col.prop(settings, "derepeat")
         col = layout.column(align=True)
         col.prop(settings, "ior")
         col.prop(settings, "coat_roughness")

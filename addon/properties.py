@@ -43,6 +43,15 @@ VARIANT_ITEMS = [
     ("osl", "OSL", "The artist wood BSDF in OSL, from Cycles closures (Cycles, CPU, Open Shading Language on)"),
     ("node_group", "Node group", "The artist wood BSDF as a node group (Cycles and EEVEE)"),
 ]
+PLACEMENT_ITEMS = [
+    ("uv_metres", "UV in metres", "The scan at its real size (maps.json's pixel pitch x pixels), repeated over "
+                                  "the mesh's UV map, whose units are Metres per UV (1: UVs in metres)"),
+    ("uv_fill", "UV fills the scan", "One scan stretched over UV 0..1, whatever the mesh's size (the capture "
+                                     "rig's sample plane); edges clamped, not repeated"),
+    ("box", "Box projection", "No UV map needed: the scan at its real size, repeated, projected along the "
+                              "object's own axes (its local coordinates in metres; scaling the object scales "
+                              "the wood)"),
+]
 EXPORT_ITEMS = [
     ("selected", "Selected objects", "The selected meshes, the scene camera and lights"),
     ("preview", "Preview plane", "A flat sample under one LED, overhead camera"),
@@ -117,6 +126,21 @@ SETTINGS = {
                                 soft_max=4.0),
     "diffuse_gain": FloatProperty(name="Base colour", description="Strength of the diffuse colour; 1 = as scanned",
                                   default=1.0, min=0.0, soft_max=4.0),
+    "placement": EnumProperty(name="Placement", items=PLACEMENT_ITEMS, default="uv_metres",
+                              description="How the scan is laid on the surface"),
+    "metres_per_uv": FloatProperty(name="Metres per UV", default=1.0, min=1e-6, soft_min=0.001, soft_max=100.0,
+                                   precision=3, description="How many metres one UV unit spans on your meshes "
+                                   "(1: UVs in metres; 2: a 2 m face whose UVs span 0..1). Only for UV in metres"),
+    "scale": FloatProperty(name="Scale (1 = real size)", default=1.0, min=1e-4, soft_min=0.1, soft_max=10.0,
+                           description="Size of the scan on the surface over its real size: 2 makes the wood's "
+                                       "features twice as large"),
+    "grain_rotation_deg": FloatProperty(name="Grain rotation (degrees)", default=0.0, min=-360.0, max=360.0,
+                                        description="Turn the scan and its grain on the surface, counter-clockwise "
+                                                    "from the UV map's U direction (box: from the object's axes); "
+                                                    "90 runs the grain along V"),
+    "derepeat": BoolProperty(name="De-repetition", default=False,
+                             description="Hide the repeat on large surfaces: patches of the scan at random offsets, "
+                                         "blended (three texture lookups instead of one, so a little slower)"),
     "relative_paths": BoolProperty(name="Relative paths", description="Store the map images relative to the "
                                    ".blend, so the project folder can move", default=True),
     "pack": BoolProperty(name="Pack images", description="Pack the map images into the .blend", default=False),

@@ -24,6 +24,14 @@ _GROUP_INPUTS = {"ior": "IOR", "coat_roughness": "Coat Roughness", "coat_weight"
                  "fiber_gain": "Fiber Gain", "diffuse_gain": "Diffuse Gain"}
 _SCRIPT_INPUTS = {"ior": "Ior", "coat_roughness": "CoatRoughness", "coat_weight": "CoatWeight",
                   "fiber_gain": "FiberGain", "diffuse_gain": "DiffuseGain"}
+# make_material's placement arguments (shaders.texturing.set_placement), updated in place too.
+PLACEMENT_KEYS = ("metres_per_uv", "scale", "rotation_deg", "box", "derepeat")
+
+
+def placement(mode, metres_per_uv, scale, rotation_deg, derepeat):
+    """make_material's placement arguments for the panel's Placement ``mode`` (properties.PLACEMENT_ITEMS)."""
+    return {"metres_per_uv": None if mode == "uv_fill" else float(metres_per_uv), "scale": float(scale),
+            "rotation_deg": float(rotation_deg), "box": mode == "box", "derepeat": bool(derepeat)}
 
 
 def scan_name(maps_dir):
@@ -154,17 +162,30 @@ def name_images(material, scan):
             image.name = f"{scan} {stem}"
 
 
+def _place(material, doc, values):
+    """The placement ``values`` (PLACEMENT_KEYS) on the material's Woodscan Mapping node and images."""
+    texturing = shader_materials().texturing
+    pitch = float(doc.get("pixel_pitch_m", 1e-5))
+    texturing.set_placement(material.node_tree, texturing.mapping_node(material.node_tree),
+                            (doc["width"] * pitch, doc["height"] * pitch),
+                            **{key: values[key] for key in PLACEMENT_KEYS})
+
+
 def scan_material(maps_dir, variant, values, relative_paths, pack):
-    """The material of the scan: the one an earlier Apply made, updated (same variant), or rebuilt
-    in its place (another variant: every user of the old one gets the new one, under its name).
+    """The material of the scan: the one an earlier Apply made, updated (same variant: the shader's
+    settings and the placement, on the BSDF and the Woodscan Mapping node), or rebuilt in its place
+    (another variant, or one without a Mapping node: every user of the old one gets the new one, under
+    its name). ``values``: make_material's design and placement (PLACEMENT_KEYS) arguments.
     Returns (material, reused)."""
     name = material_name(maps_dir)
     old = find_scan_material(maps_dir)
-    if old is not None and old.get("woodscan_variant") == variant:
+    if old is not None and old.get("woodscan_variant") == variant \
+            and shader_materials().texturing.mapping_node(old.node_tree) is not None:
         _, doc = shader_materials().map_files(maps_dir, validate=True)   # the same checks as a new material
         if values.get("ior") is None:
             values = {**values, "ior": float(doc.get("ior", 1.55))}
         _update_inputs(old, values)
+        _place(old, doc, values)
         for image in _material_images(old):
             if image.source == "FILE" and not image.packed_file:
                 image.reload()   # a scan fitted again into the same folder
@@ -194,45 +215,49 @@ def assign(objects, material, slot):
 
 # --------------------------------------------------------------------------- asset preview
 
-def _scan_size_m(material):
-    """(width, height) in metres of the scan a Woodscan material shows (maps.json), else 10 cm."""
+def _preview_uv_unit_m(material):
+    """How many metres one UV unit of the preview sphere spans, so the sphere shows ``material`` as the
+    material places the scan: its Metres per UV when the scan sits at real size (images REPEAT; box
+    projection ignores the UVs), else (the scan fills UV 0..1) one scan's width from maps.json."""
+    tree = material.node_tree
+    mapping = shader_materials().texturing.mapping_node(tree)
+    if mapping is not None and any(link.from_node == mapping and link.to_node.bl_idname == "ShaderNodeTexImage"
+                                   and link.to_node.extension == "REPEAT" for link in tree.links):
+        return float(mapping.inputs["Metres per UV"].default_value)
     try:
         doc = json.loads((Path(material["woodscan_maps_dir"]) / "maps.json").read_text())
-        pitch = float(doc.get("pixel_pitch_m", 1e-5))
-        return doc["width"] * pitch, doc["height"] * pitch
+        return doc["width"] * float(doc.get("pixel_pitch_m", 1e-5))
     except (KeyError, OSError, ValueError, TypeError):
-        return 0.1, 0.1
+        return 0.1
 
 
 def render_preview(material, path, size=128, samples=16):
-    """A Cycles render of ``material`` on a 10 cm sphere (the scan at its real size, repeated), lit by
-    a sun and a grey world, into ``path``."""
+    """A Cycles render of ``material`` on a 10 cm sphere, lit by a sun and a grey world, into ``path``.
+    The sphere's UVs are in the material's own convention (:func:`_preview_uv_unit_m`), so a scan at
+    its real size shows at its real size; the material is not changed."""
     import math
 
     import bmesh
     scene = bpy.data.scenes.new("Woodscan Preview")
-    made, repeat, extensions = [], [], []
+    made = []
     try:
         mesh = bpy.data.meshes.new("Woodscan Preview Sphere")
         bm = bmesh.new()
         uv_layer = bm.loops.layers.uv.new("UVMap")
         bmesh.ops.create_uvsphere(bm, u_segments=48, v_segments=24, radius=0.05, calc_uvs=True)
-        # The scan at its real size on the 10 cm sphere: UVs in scan tiles (REPEAT below).
-        tile_u, tile_v = _scan_size_m(material)
-        for face in bm.faces:
-            for loop in face.loops:
-                u, v = loop[uv_layer].uv
-                loop[uv_layer].uv = (u * 2 * math.pi * 0.05 / tile_u, v * math.pi * 0.05 / tile_v)
+        # calc_uvs spans 0..1 round and pole to pole: in metres, then in the material's UV units, the
+        # point facing the camera (-y) at UV 0.5 (the middle of a scan that fills UV 0..1).
+        unit = _preview_uv_unit_m(material)
+        loops = [loop for face in bm.faces for loop in face.loops]
+        u0, v0 = min(loops, key=lambda loop: loop.vert.co.y)[uv_layer].uv
+        for loop in loops:
+            u, v = loop[uv_layer].uv
+            loop[uv_layer].uv = (0.5 + (u - u0) * 2 * math.pi * 0.05 / unit, 0.5 + (v - v0) * math.pi * 0.05 / unit)
         bm.to_mesh(mesh)
         bm.free()
         for polygon in mesh.polygons:
             polygon.use_smooth = True
         mesh.materials.append(material)
-        repeat[:] = [node for node in material.node_tree.nodes
-                     if node.bl_idname == "ShaderNodeTexImage" and node.extension != "REPEAT"]
-        extensions[:] = [node.extension for node in repeat]
-        for node in repeat:
-            node.extension = "REPEAT"
         sphere = bpy.data.objects.new("Woodscan Preview Sphere", mesh)
         scene.collection.objects.link(sphere)
         camera_data = bpy.data.cameras.new("Woodscan Preview Camera")
@@ -271,8 +296,6 @@ def render_preview(material, path, size=128, samples=16):
     finally:
         for collection, block in made:
             collection.remove(block)
-        for node, extension in zip(repeat, extensions):
-            node.extension = extension
         bpy.data.scenes.remove(scene)
     return Path(path)
 

@@ -96,10 +96,11 @@ class WOODSCAN_OT_import_capture(bpy.types.Operator, _Settings):
 
 
 @with_settings("scan_dir", "variant", "ior", "coat_roughness", "coat_weight", "fiber_gain", "diffuse_gain",
+               "placement", "metres_per_uv", "scale", "grain_rotation_deg", "derepeat",
                "relative_paths", "pack", "material_slot", "setup_render", "mark_asset")
 class WOODSCAN_OT_apply_material(bpy.types.Operator, _Settings):
-    """Give the selected objects the scan's wood material: one material per scan, made on the first Apply and
-    reused on the next, in each object's active material slot"""
+    """Give the selected objects the scan's wood material at its real size: one material per scan, made on the
+    first Apply and reused (its settings and placement updated) on the next, in each object's active material slot"""
     bl_idname = "woodscan.apply_material"
     bl_label = "Apply Material"
     bl_options = {"REGISTER", "UNDO"}
@@ -117,7 +118,10 @@ class WOODSCAN_OT_apply_material(bpy.types.Operator, _Settings):
             values = {"ior": ior if ior > 0 else None, "coat_roughness": self.setting(context, "coat_roughness"),
                       "coat_weight": self.setting(context, "coat_weight"),
                       "fiber_gain": self.setting(context, "fiber_gain"),
-                      "diffuse_gain": self.setting(context, "diffuse_gain")}
+                      "diffuse_gain": self.setting(context, "diffuse_gain"),
+                      **scan.placement(self.setting(context, "placement"), self.setting(context, "metres_per_uv"),
+                                       self.setting(context, "scale"), self.setting(context, "grain_rotation_deg"),
+                                       self.setting(context, "derepeat"))}
             material, reused = scan.scan_material(maps_dir, variant, values,
                                                   self.setting(context, "relative_paths"), self.setting(context, "pack"))
             if self.setting(context, "mark_asset"):
@@ -131,8 +135,9 @@ class WOODSCAN_OT_apply_material(bpy.types.Operator, _Settings):
             shader_materials().enable_osl(scene)
         scan.assign(objects, material, self.setting(context, "material_slot"))
         missing_uv = [obj.name for obj in objects if not obj.data.uv_layers]
-        if missing_uv:
-            self.report({"WARNING"}, f"no UV map on {', '.join(missing_uv)}: the maps need one")
+        if missing_uv and not values["box"]:
+            self.report({"WARNING"}, f"no UV map on {', '.join(missing_uv)}: the maps need one (or Placement: "
+                                     f"Box projection)")
         if variant == "osl" and scan.osl_warning(scene):
             self.report({"WARNING"}, scan.osl_warning(scene))
         self.report({"INFO"}, f"{material.name} ({material['woodscan_variant']}, {'reused' if reused else 'new'}) "

@@ -1,19 +1,22 @@
 """Build the Woodscan demo .blend and render it, beside what Principled makes of the same scan.
 
-    .venv/bin/python blend/make_demo.py [--out out/demo] [--size 160] [--pitch-mm 0.4] [--samples 32]
+    .venv/bin/python blend/make_demo.py [--out out/demo] [--size 160] [--pitch-mm 0.6] [--samples 12] [--derepeat]
     blender -b --factory-startup --python-exit-code 1 --python blend/make_demo.py -- [options]
 
 Runs the add-on's own operators: a synthetic quarter-sawn mahogany sample (160 x 160 at 0.6 mm: 9.6 cm), the
 LED rig (100 LEDs at 60 degrees), a Cycles simulation of the capture, the fit, Make Seamless, then
 a mahogany table at real size (1.2 x 0.7 m top, 0.75 m high) wearing the tiled scan (the wood BSDF
-node group, images by relative path, REPEAT), in a room with a world light and an area light.
+node group, images by relative path) placed by Apply Material at its real size, in a room with a world
+light and an area light.
 Renders it at 960 x 540 with Cycles, renders it again with a Principled BSDF (the scan's diffuse
 map as base colour, anisotropic specular, clear coat), and writes both side by side to
 ``--png`` (default ``docs/img/demo_cycles.png``). Writes ``OUT/woodscan_demo.blend`` (with
 ``OUT/sample``, ``capture``, ``maps``, ``maps_tiled`` beside it; a build output, not committed).
 
-UVs are in scan tiles (1 UV unit = one scan, ``width * pixel_pitch_m`` metres), the grain along
-the top's length and up the legs. The console shows one line per step and the capture's progress,
+UVs are in metres (1 UV unit = 1 m, a box unwrap), the grain along the top's length and up the legs;
+Apply Material's placement "UV in metres" (Metres per UV 1) puts the scan on them at its real size
+(``width * pixel_pitch_m``), repeated (``--derepeat``: with de-repetition).
+The console shows one line per step and the capture's progress,
 not Blender's "Saved:" line per frame.
 """
 from __future__ import annotations
@@ -41,9 +44,9 @@ def _box(bm, size, centre):
     return list({face for vert in verts for face in vert.link_faces})
 
 
-def _box_uvs(bm, faces, uv_layer, tile_m, grain_axis):
-    """UVs in scan tiles (1 UV unit = one tile, ``tile_m`` metres), projected per face along its normal's
-    main axis, with U along ``grain_axis`` (0 x, 2 z) wherever the face contains it."""
+def _box_uvs(bm, faces, uv_layer, grain_axis):
+    """UVs in metres (1 UV unit = 1 m), projected per face along its normal's main axis, with U along
+    ``grain_axis`` (0 x, 2 z) wherever the face contains it."""
     for face in faces:
         n = face.normal
         main = max(range(3), key=lambda i: abs(n[i]))
@@ -55,12 +58,12 @@ def _box_uvs(bm, faces, uv_layer, tile_m, grain_axis):
             u_axis, v_axis = axes
         for loop in face.loops:
             co = loop.vert.co
-            loop[uv_layer].uv = (co[u_axis] / tile_m, co[v_axis] / tile_m)
+            loop[uv_layer].uv = (co[u_axis], co[v_axis])
 
 
-def table(tile_m, name="Table", top=(1.2, 0.7, 0.03), height=0.75, leg=0.045, bevel=0.004):
-    """A table at real size (metres): a bevelled top and four legs, UVs in scan tiles of ``tile_m``,
-    the grain along the top's length and up the legs."""
+def table(name="Table", top=(1.2, 0.7, 0.03), height=0.75, leg=0.045, bevel=0.004):
+    """A table at real size (metres): a bevelled top and four legs, UVs in metres, the grain along the
+    top's length and up the legs."""
     import bmesh
     import bpy
     mesh = bpy.data.meshes.new(name)
@@ -77,8 +80,8 @@ def table(tile_m, name="Table", top=(1.2, 0.7, 0.03), height=0.75, leg=0.045, be
     leg_zone = height - top[2] - 1e-4
     top_faces = [f for f in bm.faces if f.calc_center_median()[2] > leg_zone]
     leg_faces = [f for f in bm.faces if f.calc_center_median()[2] <= leg_zone]
-    _box_uvs(bm, top_faces, uv_layer, tile_m, grain_axis=0)
-    _box_uvs(bm, leg_faces, uv_layer, tile_m, grain_axis=2)
+    _box_uvs(bm, top_faces, uv_layer, grain_axis=0)
+    _box_uvs(bm, leg_faces, uv_layer, grain_axis=2)
     bm.to_mesh(mesh)
     bm.free()
     for polygon in mesh.polygons:
@@ -135,16 +138,10 @@ def room():
     scene.camera = camera
 
 
-def repeat_images(material):
-    """The material's map images repeat (REPEAT) over the tiled UVs."""
-    for node in material.node_tree.nodes:
-        if node.bl_idname == "ShaderNodeTexImage":
-            node.extension = "REPEAT"
-
-
-def principled_version(material):
+def principled_version(material, tile_m):
     """What an artist would build without Woodscan: Principled BSDF, the scan's diffuse map as base
-    colour, anisotropic specular along the UV tangent, a clear coat."""
+    colour at its real size (a Mapping node scales the UVs in metres by 1 / ``tile_m``, the scan's
+    width and height in metres), repeated, anisotropic specular along the UV tangent, a clear coat."""
     import bpy
     diffuse = next(node.image for node in material.node_tree.nodes
                    if node.bl_idname == "ShaderNodeTexImage" and node.image.name.endswith("diffuse"))
@@ -155,6 +152,11 @@ def principled_version(material):
     bsdf = tree.nodes["Principled BSDF"]
     texture = tree.nodes.new("ShaderNodeTexImage")
     texture.image, texture.extension = diffuse, "REPEAT"
+    coords = tree.nodes.new("ShaderNodeTexCoord")
+    mapping = tree.nodes.new("ShaderNodeMapping")
+    mapping.inputs["Scale"].default_value = (1.0 / tile_m[0], 1.0 / tile_m[1], 1.0)
+    tree.links.new(coords.outputs["UV"], mapping.inputs["Vector"])
+    tree.links.new(mapping.outputs["Vector"], texture.inputs["Vector"])
     tangent = tree.nodes.new("ShaderNodeTangent")
     tangent.direction_type = "UV_MAP"
     tree.links.new(texture.outputs["Color"], bsdf.inputs["Base Color"])
@@ -209,6 +211,8 @@ def main(argv=None):
     parser.add_argument("--leds", type=int, default=100)
     parser.add_argument("--samples", type=int, default=12, help="Cycles samples of the renders (denoised)")
     parser.add_argument("--resolution", type=int, nargs=2, default=(960, 540))
+    parser.add_argument("--derepeat", action="store_true",
+                        help="de-repetition (random-offset patches, blended) instead of a plain repeat")
     args = parser.parse_args(argv)
 
     batch._prepare_bpy_module()
@@ -247,14 +251,15 @@ def main(argv=None):
     rig = bpy.data.collections["Woodscan Rig"]
     rig.hide_render = rig.hide_viewport = True
 
-    maps = batch._core().load_maps(out / "maps_tiled")
-    tile_m = maps.width * maps.pixel_pitch_m            # the scan at its real size, repeated
-    furniture = table(tile_m)
+    furniture = table()
     room()
     step("apply_material", ops.apply_material, scan_dir=str(out / "maps_tiled"), variant="node_group",
-         object_names=furniture.name, relative_paths=True)
+         placement="uv_metres", metres_per_uv=1.0, derepeat=args.derepeat, object_names=furniture.name,
+         relative_paths=True)
     wood = furniture.data.materials[0]
-    repeat_images(wood)
+    maps = batch._core().load_maps(out / "maps_tiled")
+    print(f"make_demo: the scan is {maps.width * maps.pixel_pitch_m * 100:.1f} x "
+          f"{maps.height * maps.pixel_pitch_m * 100:.1f} cm on the table", file=sys.stderr)
 
     render = scene.render
     render.engine = "CYCLES"
@@ -284,7 +289,8 @@ def main(argv=None):
           file=sys.stderr)
     timings["render_woodscan"] = render_to(scene, renders["woodscan"])
     print(f"make_demo: render Woodscan ({timings['render_woodscan']:.1f} s)", file=sys.stderr)
-    furniture.data.materials[0] = principled_version(wood)
+    furniture.data.materials[0] = principled_version(wood, (maps.width * maps.pixel_pitch_m,
+                                                            maps.height * maps.pixel_pitch_m))
     timings["render_principled"] = render_to(scene, renders["principled"])
     print(f"make_demo: render Principled ({timings['render_principled']:.1f} s)", file=sys.stderr)
     furniture.data.materials[0] = wood

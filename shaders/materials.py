@@ -173,7 +173,7 @@ def make_material(maps_dir, variant="osl", name=None, ior=None, coat_roughness=C
     fills UV 0..1 (the capture rig's plane); a number: the scan at its real size (maps.json's
     pixel_pitch_m), the mesh's UVs spanning that many metres per unit, tiled (REPEAT). scale: the
     scan's size over its real size; rotation_deg: the grain's rotation on the surface; box: box
-    (triplanar) projection in object coordinates instead of the UV map; derepeat: random-offset
+    (triplanar) projection in object coordinates (metres) instead of the UV map, at real size, tiled; derepeat: random-offset
     patches, blended, instead of a plain repeat. normal_map: a ``normal.exr`` in the maps folder (or
     maps.json's "normal") becomes the shading normal (the probe and the NumPy model ignore it).
 

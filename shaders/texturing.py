@@ -255,25 +255,15 @@ MAP_SOCKETS = {"diffuse": "Diffuse", "fiber_color": "Fiber Color", "fiber_direct
 
 def build_lookups(tree, images, means, scan_size_m, metres_per_uv=None, scale=1.0, rotation_deg=0.0,
                   box=False, derepeat=False, x=-900.0):
-    """Mapping group -> image nodes (three per map) -> blend group in ``tree``; returns the blend node.
+    """Mapping group -> image nodes (three per map) -> blend group in ``tree``; returns (mapping node, blend node).
 
     images: {map name: image datablock}, "normal" optional. means: {"diffuse": rgb, "fiber_color": rgb,
-    "highlight_width": float}. metres_per_uv None: the scan fills UV 0..1 (the capture rig's plane),
-    images EXTEND; a number: real size, images REPEAT.
+    "highlight_width": float}. Placement: :func:`set_placement`.
     """
     mapping = tree.nodes.new("ShaderNodeGroup")
     mapping.node_tree = build_mapping_group()
     mapping.label = "Woodscan Mapping (scale, grain rotation, projection)"
     mapping.location = (x, 0)
-    physical = metres_per_uv is not None
-    inputs = mapping.inputs
-    inputs["Metres per UV"].default_value = float(metres_per_uv) if physical else 1.0
-    inputs["Scan Width"].default_value = float(scan_size_m[0]) if physical else 1.0
-    inputs["Scan Height"].default_value = float(scan_size_m[1]) if physical else 1.0
-    inputs["Scale"].default_value = float(scale)
-    inputs["Grain Rotation"].default_value = float(rotation_deg)
-    inputs["Box Projection"].default_value = 1.0 if box else 0.0
-    inputs["De-repetition"].default_value = 1.0 if derepeat else 0.0
     blend = tree.nodes.new("ShaderNodeGroup")
     blend.node_tree = build_blend_group()
     blend.location = (x + 700, 0)
@@ -287,7 +277,6 @@ def build_lookups(tree, images, means, scan_size_m, metres_per_uv=None, scale=1.
             row += 1
             texture.image = images[map_name]
             texture.interpolation = "Linear"
-            texture.extension = "REPEAT" if physical else "EXTEND"
             texture.label = f"{map_name} {tap}"
             texture.hide = tap != "A"
             tree.links.new(mapping.outputs[f"Vector {tap}"], texture.inputs["Vector"])
@@ -303,7 +292,34 @@ def build_lookups(tree, images, means, scan_size_m, metres_per_uv=None, scale=1.
     blend.inputs["Diffuse Mean"].default_value = [*map(float, means["diffuse"]), 1.0]
     blend.inputs["Fiber Color Mean"].default_value = [*map(float, means["fiber_color"]), 1.0]
     blend.inputs["Highlight Width Mean"].default_value = float(means["highlight_width"])
+    set_placement(tree, mapping, scan_size_m, metres_per_uv, scale, rotation_deg, box, derepeat)
     return mapping, blend
+
+
+def mapping_node(tree):
+    """The "Woodscan Mapping" group node of a material's tree, or None."""
+    return next((node for node in tree.nodes if node.bl_idname == "ShaderNodeGroup" and node.node_tree is not None
+                 and node.node_tree.name == MAPPING_GROUP), None)
+
+
+def set_placement(tree, mapping, scan_size_m, metres_per_uv=None, scale=1.0, rotation_deg=0.0, box=False,
+                  derepeat=False):
+    """Place the scan: the inputs of the Mapping node ``mapping`` and the extension of the image nodes it
+    feeds in ``tree`` (what a second Apply changes in place). metres_per_uv None (and no box): the scan
+    fills UV 0..1 (the capture rig's plane), images EXTEND; a number, or box (object coordinates are
+    metres): the scan at its real size ``scan_size_m`` (metres), images REPEAT."""
+    physical = metres_per_uv is not None or box
+    inputs = mapping.inputs
+    inputs["Metres per UV"].default_value = float(metres_per_uv) if metres_per_uv is not None else 1.0
+    inputs["Scan Width"].default_value = float(scan_size_m[0]) if physical else 1.0
+    inputs["Scan Height"].default_value = float(scan_size_m[1]) if physical else 1.0
+    inputs["Scale"].default_value = float(scale)
+    inputs["Grain Rotation"].default_value = float(rotation_deg)
+    inputs["Box Projection"].default_value = 1.0 if box else 0.0
+    inputs["De-repetition"].default_value = 1.0 if derepeat else 0.0
+    for link in tree.links:
+        if link.from_node == mapping and link.to_node.bl_idname == "ShaderNodeTexImage":
+            link.to_node.extension = "REPEAT" if physical else "EXTEND"
 
 
 def map_means(files, doc, normal_file=None):

@@ -341,13 +341,12 @@ def test_every_panel_draws_with_real_properties_and_operators(dev_addon, walnut)
 
 
 def test_demo_table_is_at_real_size_with_the_grain_along_it(dev_addon):
-    """blend/make_demo.py's table: UVs in scan tiles (1 UV = tile_m metres), U along the top's length
-    and up the legs, so a repeated scan sits at its real size with its grain along the wood."""
+    """blend/make_demo.py's table: UVs in metres (1 UV = 1 m, what Apply's "UV in metres" placement takes),
+    U along the top's length and up the legs, so the scan sits at its real size with its grain along the wood."""
     sys.path.insert(0, str(REPO_ROOT / "blend"))
     import make_demo
     _fresh()
-    tile_m = 0.1
-    obj = make_demo.table(tile_m)
+    obj = make_demo.table()
     mesh = obj.data
     uv = mesh.uv_layers["UVMap"].data
 
@@ -358,8 +357,8 @@ def test_demo_table_is_at_real_size_with_the_grain_along_it(dev_addon):
 
     top = [p for p in mesh.polygons if p.normal.z > 0.99 and p.center.z > 0.74]
     u_span, v_span = spans(top)
-    assert u_span == pytest.approx(1.2 / tile_m, rel=0.02) and v_span == pytest.approx(0.7 / tile_m, rel=0.02)
+    assert u_span == pytest.approx(1.2, rel=0.02) and v_span == pytest.approx(0.7, rel=0.02)
     leg_sides = [p for p in mesh.polygons if abs(p.normal.x) > 0.99 and p.center.z < 0.5
                  and p.center.x > 0 and p.center.y > 0]                        # one leg's two X faces
     u_span, v_span = spans(leg_sides)
-    assert u_span > 0.7 / tile_m * 0.95 and v_span < 0.045 / tile_m     # along the leg: 0.72 m of grain, 4.5 cm across
+    assert u_span > 0.7 * 0.95 and v_span < 0.045     # along the leg: 0.72 m of grain, 4.5 cm across

@@ -143,7 +143,10 @@ checks = {("simulate", "leds"): "led_count", ("simulate", "incidence"): "inciden
           ("sample", "size"): "size", ("sample", "seed"): "seed", ("sample", "pitch_mm"): "pixel_pitch_mm",
           ("fit", "refine"): "refine_iterations", ("apply", "coat_roughness"): "coat_roughness",
           ("apply", "coat_weight"): "coat_weight", ("apply", "fiber_gain"): "fiber_gain",
-          ("apply", "diffuse_gain"): "diffuse_gain", ("apply", "ior"): "ior", ("export", "spp"): "export_spp"}
+          ("apply", "diffuse_gain"): "diffuse_gain", ("apply", "ior"): "ior", ("export", "spp"): "export_spp",
+          ("apply", "placement"): "placement", ("apply", "metres_per_uv"): "metres_per_uv",
+          ("apply", "scale"): "scale", ("apply", "grain_rotation"): "grain_rotation_deg",
+          ("apply", "derepeat"): "derepeat"}
 positional = {"fit": ["capture"], "apply": ["maps"], "export": ["maps"]}
 for (command, option), setting in checks.items():
     args = vars(parser.parse_args([command, *positional.get(command, []), "-o", "x"]))

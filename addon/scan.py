@@ -155,10 +155,11 @@ def _material_images(material):
 
 
 def name_images(material, scan):
-    """The material's map images named after the scan: "<scan> diffuse" ..."""
+    """The material's map images named after the scan: "<scan> diffuse" ..., "<scan> normal" (the
+    optional normal map)."""
     for image in _material_images(material):
         stem = Path(bpy.path.abspath(image.filepath)).stem if image.filepath else image.name
-        if stem in formats.MAP_NAMES:
+        if stem in formats.MAP_NAMES or stem == "normal":
             image.name = f"{scan} {stem}"
 
 

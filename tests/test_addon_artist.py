@@ -91,17 +91,19 @@ def test_one_material_per_scan_reused_on_a_second_apply(dev_addon, walnut):
                                            object_names=chair.name) == {"FINISHED"}
     material = chair.data.materials[0]
     assert material.name == "Woodscan walnut"
-    images = sorted(node.image.name for node in material.node_tree.nodes if node.bl_idname == "ShaderNodeTexImage")
-    assert images == [f"walnut {name}" for name in sorted(formats.MAP_NAMES)]
+    images = sorted({node.image.name for node in material.node_tree.nodes if node.bl_idname == "ShaderNodeTexImage"})
+    names = [*formats.MAP_NAMES, *(["normal"] if (walnut / "normal.exr").is_file() else [])]
+    assert images == sorted(f"walnut {name}" for name in names)     # three lookups per map: one image each
     table = _cube("Table")
     assert bpy.ops.woodscan.apply_material(scan_dir=str(walnut), variant="node_group", coat_roughness=0.3,
                                            object_names=f"{chair.name},{table.name}") == {"FINISHED"}
     scan_materials = [m for m in bpy.data.materials if "woodscan_maps_dir" in m]
     assert scan_materials == [material], [m.name for m in bpy.data.materials]
     assert table.data.materials[0] == material and chair.data.materials[0] == material
-    group = next(node for node in material.node_tree.nodes if node.bl_idname == "ShaderNodeGroup")
+    group = next(node for node in material.node_tree.nodes
+                 if node.bl_idname == "ShaderNodeGroup" and node.node_tree.name == "Woodscan Wood BSDF")
     assert group.inputs["Coat Roughness"].default_value == pytest.approx(0.3)     # updated in place
-    assert len([i for i in bpy.data.images if i.name.startswith("walnut ")]) == 4
+    assert len([i for i in bpy.data.images if i.name.startswith("walnut ")]) == len(names)
     assert not [i.name for i in bpy.data.images if ".0" in i.name]
     # Another variant: still one material of that name, on every object that had it.
     assert bpy.ops.woodscan.apply_material(scan_dir=str(walnut), variant="osl", object_names=chair.name) == {"FINISHED"}

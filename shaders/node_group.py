@@ -17,7 +17,7 @@ NODE_GROUP_NAME = "Woodscan Wood BSDF"
 MAX_TILT = 0.6
 # Angles (degrees from the normal) of the Toon BSDF segments that make the Cycles diffuse.
 TOON_NODES = (0, 20, 40, 55, 65, 75, 82, 90)
-VERSION = 6
+VERSION = 7
 # cos(view) range over which the fiber lobe's 4x allowance over the model at Q fades in (OSL GrazingView).
 GRAZING_VIEW = (0.3, 0.6)
 # Coat roughness in Principled's convention (GGX alpha = r^2): sqrt of the model's default alpha 0.05.
@@ -315,12 +315,27 @@ def build_node_group():
     b.link(n_prime, fiber.inputs["Normal"])
     b.link(b.scale(b.scale(src["Fiber Color"], src["Fiber Gain"]), weight.v), fiber.inputs["Color"])
 
-    # Clear coat: GGX with Fresnel at the ior, taken at the view angle (h ~ N near the lobe).
+    # Clear coat: GGX with the dielectric Fresnel at the half vector, as the OSL's dielectric_bsdf: a
+    # Principled BSDF with a black base (no diffuse, no metal, no transmission: its specular layer alone),
+    # GGX, roughness "Coat Roughness" (alpha = r^2), IOR eta. Weights up to 1 by a Mix Shader (exact);
+    # above 1 the excess by a Glossy tinted with Fresnel at the view (grazing views: too bright).
+    coat_bsdf = b.node("ShaderNodeBsdfPrincipled", distribution="GGX")
+    coat_bsdf.inputs["Base Color"].default_value = (0.0, 0.0, 0.0, 1.0)
+    b.link(src["Coat Roughness"], coat_bsdf.inputs["Roughness"])
+    b.link(eta, coat_bsdf.inputs["IOR"])
+    b.link(normal, coat_bsdf.inputs["Normal"])
+    coat_mix = b.node("ShaderNodeMixShader")
+    b.link(b.clamp(src["Coat Weight"], 0.0, 1.0), coat_mix.inputs["Fac"])
+    b.link(coat_bsdf.outputs[0], coat_mix.inputs[2])
     glossy = b.node("ShaderNodeBsdfGlossy", distribution="GGX")
     b.link(src["Coat Roughness"], glossy.inputs["Roughness"])  # Cycles' Glossy: alpha = roughness^2
     b.link(normal, glossy.inputs["Normal"])
     b.link(normal, fresnel.inputs["Normal"])
-    b.link(b.scale(b.combine(1.0, 1.0, 1.0), b.mul(src["Coat Weight"], fresnel.outputs[0])), glossy.inputs["Color"])
+    excess = b.math("MAXIMUM", b.sub(src["Coat Weight"], 1.0), 0.0)
+    b.link(b.scale(b.combine(1.0, 1.0, 1.0), b.mul(excess, fresnel.outputs[0])), glossy.inputs["Color"])
+    coat = b.node("ShaderNodeAddShader")
+    b.link(coat_mix.outputs[0], coat.inputs[0])
+    b.link(glossy.outputs[0], coat.inputs[1])
 
     for diffuse_out, out_name in ((body_cycles, "BSDF"), (diffuse_bsdf.outputs[0], "EEVEE BSDF")):
         body = b.node("ShaderNodeAddShader")
@@ -328,6 +343,6 @@ def build_node_group():
         b.link(fiber.outputs[0], body.inputs[1])
         total = b.node("ShaderNodeAddShader")
         b.link(body.outputs[0], total.inputs[0])
-        b.link(glossy.outputs[0], total.inputs[1])
+        b.link(coat.outputs[0], total.inputs[1])
         b.link(total.outputs[0], outputs.inputs[out_name])
     return group

@@ -17,7 +17,7 @@ NODE_GROUP_NAME = "Woodscan Wood BSDF"
 MAX_TILT = 0.6
 # Angles (degrees from the normal) of the Toon BSDF segments that make the Cycles diffuse.
 TOON_NODES = (0, 20, 40, 55, 65, 75, 82, 90)
-VERSION = 7
+VERSION = 8
 # cos(view) range over which the fiber lobe's 4x allowance over the model at Q fades in (OSL GrazingView).
 GRAZING_VIEW = (0.3, 0.6)
 # Coat roughness in Principled's convention (GGX alpha = r^2): sqrt of the model's default alpha 0.05.
@@ -61,20 +61,26 @@ def _ring_logs(w, wo, u_xy, u_z, eta, psi_o, beta, tilt_c, tilt_s, alpha_y):
 
 
 def _fiber_peak(psi_o, u_z, eta, beta):
-    """As fiber_peak() in the OSL: the model's largest g / cos^2(psi_d / 2) T(wi) wi_z over wi."""
+    """As fiber_peak() in the OSL (ExactPeak): the model's largest g / cos^2(psi_d / 2) T(wi) wi_z
+    over wi, T(wi) wi_z at the wi nearest the normal on each psi_i's cone, psi_i scanned over
+    +-4 beta of the Gaussian's top in steps of beta (the OSL: beta / 2; nodes are slow to build: the
+    scan may fall 12% below the top, exp(-1/8), so the lobe may peak up to 1.13x the model's)."""
     theta_u = u_z.clamp(-1.0, 1.0).f("ARCCOSINE")
     theta_c = (1.0 / eta).asin()
     psi_lo = math.pi / 2 - (theta_u + theta_c).min(math.pi)
     psi_hi = math.pi / 2 - (theta_u - theta_c).max(0.0)
     psi_star = (-psi_o).max(psi_lo).min(psi_hi)
     peak = None
-    for k in (-1.0, 0.0, 1.0):
+    for k in range(-4, 5):
         psi_i = (psi_star + k * beta).max(psi_lo).min(psi_hi)
         psi_h = psi_o + psi_i
         c = (0.5 * (psi_o - psi_i)).cos()
-        value = (-(psi_h * psi_h) / (2.0 * beta * beta)).exp() / (beta * math.sqrt(2 * math.pi) * c * c)
+        sg = eta * (theta_u - (math.pi / 2 - psi_i)).abs().min(theta_c).sin()
+        wz = (1.0 - sg * sg).max(0.0).sqrt()
+        value = (_fresnel_t(wz, eta) * wz * (-(psi_h * psi_h) / (2.0 * beta * beta)).exp()
+                 / (beta * math.sqrt(2 * math.pi) * c * c))
         peak = value if peak is None else peak.max(value)
-    return _fresnel_t(Scalar(peak.b, 1.0), eta) * peak
+    return peak
 
 
 def _beckmann_peak_factor(alpha):

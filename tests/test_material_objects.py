@@ -42,17 +42,23 @@ def steep_maps(tmp_path_factory):
     return folder
 
 
-def _renders(maps_dir, shape, variant):
+def _renders(maps_dir, shape, variant, lights=LIGHTS, diffuse_gain=1.0):
     bpy_support.clean_file()
     scene = bpy.context.scene
     wscene.setup_render(scene, RESOLUTION, RESOLUTION)
-    material = materials.make_material(maps_dir, variant, coat_weight=0.0, normal_map=False)
+    if variant == "probe":
+        material = materials.make_material(maps_dir, variant, coat_weight=0.0)
+        script = next(n for n in material.node_tree.nodes if n.bl_idname == "ShaderNodeScript")
+        script.inputs["DiffuseGain"].default_value = diffuse_gain
+    else:
+        material = materials.make_material(maps_dir, variant, coat_weight=0.0, normal_map=False,
+                                           diffuse_gain=diffuse_gain)
     _, size = bench.make_object(shape, material)
     bench.camera(size)
     positions = dict(bench.point_lights())
     lamp = None if variant == "probe" else wscene.point_light((0.0, 0.0, 1.0), (1.0, 1.0, 1.0))
     out = {}
-    for name in LIGHTS:
+    for name in lights:
         if lamp is None:
             materials.set_probe_light(material, positions[name], (1.0, 1.0, 1.0))
         else:
@@ -80,3 +86,21 @@ def test_bounded_at_grazing(steep_maps, shape, variant):
         assert peak < 2.0, (
             f"{variant} on the {shape}, {name}: brightest pixel {peak:.3g}x the probe's "
             f"({fireflies} pixels above 3x the probe there and its maximum)")
+
+
+SIDE_LIGHT = ("point az180 el15",)
+
+
+@pytest.mark.parametrize("variant", ["osl", "node_group"])
+def test_fiber_lobe_within_the_models_peak_on_a_sphere(steep_maps, variant):
+    """The fiber lobe alone on the sphere lit from the side at 15 degrees: the lobe's peak is capped at
+    the model's largest value over the light directions for that view, T(wi) wi_z taken at that light
+    (fiber_peak(), ExactPeak); bounded by T(1) instead (version 6), the lobe lit the sphere's middle
+    with 3-4x the probe there (26 firefly pixels here, 45 in the bench's 64 x 64 render)."""
+    probe = _renders(steep_maps, "sphere", "probe", SIDE_LIGHT, diffuse_gain=0.0)
+    rendered = _renders(steep_maps, "sphere", variant, SIDE_LIGHT, diffuse_gain=0.0)
+    for name in SIDE_LIGHT:
+        p, r = probe[name], rendered[name]
+        assert p.max() > 0 and np.isfinite(r).all()
+        fireflies = int(np.sum((r > 3.0 * p) & (r > p.max())))
+        assert fireflies == 0, f"{variant}, fiber only, {name}: {fireflies} pixels above 3x the probe and its maximum"

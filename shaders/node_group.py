@@ -20,6 +20,8 @@ TOON_NODES = (0, 20, 40, 55, 65, 75, 82, 90)
 VERSION = 8
 # cos(view) range over which the fiber lobe's 4x allowance over the model at Q fades in (OSL GrazingView).
 GRAZING_VIEW = (0.3, 0.6)
+# fiber_peak(): T(wi) wi_z allowed up to this factor over the model's, below T(1) (the OSL's PeakMargin).
+PEAK_MARGIN = 1.5
 # Coat roughness in Principled's convention (GGX alpha = r^2): sqrt of the model's default alpha 0.05.
 COAT_ROUGHNESS = 0.2236
 
@@ -70,6 +72,7 @@ def _fiber_peak(psi_o, u_z, eta, beta):
     psi_lo = math.pi / 2 - (theta_u + theta_c).min(math.pi)
     psi_hi = math.pi / 2 - (theta_u - theta_c).max(0.0)
     psi_star = (-psi_o).max(psi_lo).min(psi_hi)
+    t_top = _fresnel_t(Scalar(psi_o.b, 1.0), eta)
     peak = None
     for k in range(-4, 5):
         psi_i = (psi_star + k * beta).max(psi_lo).min(psi_hi)
@@ -77,7 +80,8 @@ def _fiber_peak(psi_o, u_z, eta, beta):
         c = (0.5 * (psi_o - psi_i)).cos()
         sg = eta * (theta_u - (math.pi / 2 - psi_i)).abs().min(theta_c).sin()
         wz = (1.0 - sg * sg).max(0.0).sqrt()
-        value = (_fresnel_t(wz, eta) * wz * (-(psi_h * psi_h) / (2.0 * beta * beta)).exp()
+        t_wz = (PEAK_MARGIN * _fresnel_t(wz, eta) * wz).min(t_top)
+        value = (t_wz * (-(psi_h * psi_h) / (2.0 * beta * beta)).exp()
                  / (beta * math.sqrt(2 * math.pi) * c * c))
         peak = value if peak is None else peak.max(value)
     return peak

@@ -17,11 +17,12 @@ NODE_GROUP_NAME = "Woodscan Wood BSDF"
 MAX_TILT = 0.6
 # Angles (degrees from the normal) of the Toon BSDF segments that make the Cycles diffuse.
 TOON_NODES = (0, 20, 40, 55, 65, 75, 82, 90)
-VERSION = 8
+VERSION = 9
 # cos(view) range over which the fiber lobe's 4x allowance over the model at Q fades in (OSL GrazingView).
 GRAZING_VIEW = (0.3, 0.6)
-# fiber_peak(): T(wi) wi_z allowed up to this factor over the model's, below T(1) (the OSL's PeakMargin).
-PEAK_MARGIN = 1.5
+# fiber_peak(): T(wi) wi_z allowed up to this factor over the model's, below T(1): the OSL's PeakMargin 1.5
+# over 0.88, as the node group's coarser scan (steps of beta) may fall 12% below the top.
+PEAK_MARGIN = 1.7
 # Coat roughness in Principled's convention (GGX alpha = r^2): sqrt of the model's default alpha 0.05.
 COAT_ROUGHNESS = 0.2236
 
@@ -66,7 +67,7 @@ def _fiber_peak(psi_o, u_z, eta, beta):
     """As fiber_peak() in the OSL (ExactPeak): the model's largest g / cos^2(psi_d / 2) T(wi) wi_z
     over wi, T(wi) wi_z at the wi nearest the normal on each psi_i's cone, psi_i scanned over
     +-4 beta of the Gaussian's top in steps of beta (the OSL: beta / 2; nodes are slow to build: the
-    scan may fall 12% below the top, exp(-1/8), so the lobe may peak up to 1.13x the model's)."""
+    scan may fall 12% below the top, exp(-1/8)); T(wi) wi_z allowed up to PEAK_MARGIN times, below T(1)."""
     theta_u = u_z.clamp(-1.0, 1.0).f("ARCCOSINE")
     theta_c = (1.0 / eta).asin()
     psi_lo = math.pi / 2 - (theta_u + theta_c).min(math.pi)

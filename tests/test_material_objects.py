@@ -96,8 +96,8 @@ def test_fiber_lobe_within_the_models_peak_on_a_sphere(steep_maps, variant):
     """The fiber lobe alone on the sphere lit from the side at 15 degrees: the lobe's peak is capped at
     the model's largest value over the light directions for that view with T(wi) wi_z taken at that
     light, up to 1.5x (fiber_peak(), ExactPeak, PeakMargin). Measured here: brightest pixel 1.33x the
-    probe's (OSL), 1.23x (node group); bounded by T(1) instead (version 6) it is 1.6x or more. Firefly
-    pixels (above 3x the probe and its maximum) remain, 22 and 17 here (26 with T(1)): the lobe is
+    probe's (OSL), 1.39x (node group); bounded by T(1) instead (version 6) it is 1.6x. Firefly
+    pixels (above 3x the probe and its maximum) remain, 22 and 21 here (26 with T(1)): the lobe is
     misplaced there, docs/shaders.md."""
     probe = _renders(steep_maps, "sphere", "probe", SIDE_LIGHT, diffuse_gain=0.0)
     rendered = _renders(steep_maps, "sphere", variant, SIDE_LIGHT, diffuse_gain=0.0)

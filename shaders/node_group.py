@@ -17,9 +17,12 @@ NODE_GROUP_NAME = "Woodscan Wood BSDF"
 MAX_TILT = 0.6
 # Angles (degrees from the normal) of the Toon BSDF segments that make the Cycles diffuse.
 TOON_NODES = (0, 20, 40, 55, 65, 75, 82, 90)
-VERSION = 6
+VERSION = 9
 # cos(view) range over which the fiber lobe's 4x allowance over the model at Q fades in (OSL GrazingView).
 GRAZING_VIEW = (0.3, 0.6)
+# fiber_peak(): T(wi) wi_z allowed up to this factor over the model's, below T(1): the OSL's PeakMargin 1.5
+# over 0.88, as the node group's coarser scan (steps of beta) may fall 12% below the top.
+PEAK_MARGIN = 1.7
 # Coat roughness in Principled's convention (GGX alpha = r^2): sqrt of the model's default alpha 0.05.
 COAT_ROUGHNESS = 0.2236
 
@@ -61,20 +64,28 @@ def _ring_logs(w, wo, u_xy, u_z, eta, psi_o, beta, tilt_c, tilt_s, alpha_y):
 
 
 def _fiber_peak(psi_o, u_z, eta, beta):
-    """As fiber_peak() in the OSL: the model's largest g / cos^2(psi_d / 2) T(wi) wi_z over wi."""
+    """As fiber_peak() in the OSL (ExactPeak): the model's largest g / cos^2(psi_d / 2) T(wi) wi_z
+    over wi, T(wi) wi_z at the wi nearest the normal on each psi_i's cone, psi_i scanned over
+    +-4 beta of the Gaussian's top in steps of beta (the OSL: beta / 2; nodes are slow to build: the
+    scan may fall 12% below the top, exp(-1/8)); T(wi) wi_z allowed up to PEAK_MARGIN times, below T(1)."""
     theta_u = u_z.clamp(-1.0, 1.0).f("ARCCOSINE")
     theta_c = (1.0 / eta).asin()
     psi_lo = math.pi / 2 - (theta_u + theta_c).min(math.pi)
     psi_hi = math.pi / 2 - (theta_u - theta_c).max(0.0)
     psi_star = (-psi_o).max(psi_lo).min(psi_hi)
+    t_top = _fresnel_t(Scalar(psi_o.b, 1.0), eta)
     peak = None
-    for k in (-1.0, 0.0, 1.0):
+    for k in range(-4, 5):
         psi_i = (psi_star + k * beta).max(psi_lo).min(psi_hi)
         psi_h = psi_o + psi_i
         c = (0.5 * (psi_o - psi_i)).cos()
-        value = (-(psi_h * psi_h) / (2.0 * beta * beta)).exp() / (beta * math.sqrt(2 * math.pi) * c * c)
+        sg = eta * (theta_u - (math.pi / 2 - psi_i)).abs().min(theta_c).sin()
+        wz = (1.0 - sg * sg).max(0.0).sqrt()
+        t_wz = (PEAK_MARGIN * _fresnel_t(wz, eta) * wz).min(t_top)
+        value = (t_wz * (-(psi_h * psi_h) / (2.0 * beta * beta)).exp()
+                 / (beta * math.sqrt(2 * math.pi) * c * c))
         peak = value if peak is None else peak.max(value)
-    return _fresnel_t(Scalar(peak.b, 1.0), eta) * peak
+    return peak
 
 
 def _beckmann_peak_factor(alpha):
@@ -315,12 +326,27 @@ def build_node_group():
     b.link(n_prime, fiber.inputs["Normal"])
     b.link(b.scale(b.scale(src["Fiber Color"], src["Fiber Gain"]), weight.v), fiber.inputs["Color"])
 
-    # Clear coat: GGX with Fresnel at the ior, taken at the view angle (h ~ N near the lobe).
+    # Clear coat: GGX with the dielectric Fresnel at the half vector, as the OSL's dielectric_bsdf: a
+    # Principled BSDF with a black base (no diffuse, no metal, no transmission: its specular layer alone),
+    # GGX, roughness "Coat Roughness" (alpha = r^2), IOR eta. Weights up to 1 by a Mix Shader (exact);
+    # above 1 the excess by a Glossy tinted with Fresnel at the view (grazing views: too bright).
+    coat_bsdf = b.node("ShaderNodeBsdfPrincipled", distribution="GGX")
+    coat_bsdf.inputs["Base Color"].default_value = (0.0, 0.0, 0.0, 1.0)
+    b.link(src["Coat Roughness"], coat_bsdf.inputs["Roughness"])
+    b.link(eta, coat_bsdf.inputs["IOR"])
+    b.link(normal, coat_bsdf.inputs["Normal"])
+    coat_mix = b.node("ShaderNodeMixShader")
+    b.link(b.clamp(src["Coat Weight"], 0.0, 1.0), coat_mix.inputs["Fac"])
+    b.link(coat_bsdf.outputs[0], coat_mix.inputs[2])
     glossy = b.node("ShaderNodeBsdfGlossy", distribution="GGX")
     b.link(src["Coat Roughness"], glossy.inputs["Roughness"])  # Cycles' Glossy: alpha = roughness^2
     b.link(normal, glossy.inputs["Normal"])
     b.link(normal, fresnel.inputs["Normal"])
-    b.link(b.scale(b.combine(1.0, 1.0, 1.0), b.mul(src["Coat Weight"], fresnel.outputs[0])), glossy.inputs["Color"])
+    excess = b.math("MAXIMUM", b.sub(src["Coat Weight"], 1.0), 0.0)
+    b.link(b.scale(b.combine(1.0, 1.0, 1.0), b.mul(excess, fresnel.outputs[0])), glossy.inputs["Color"])
+    coat = b.node("ShaderNodeAddShader")
+    b.link(coat_mix.outputs[0], coat.inputs[0])
+    b.link(glossy.outputs[0], coat.inputs[1])
 
     for diffuse_out, out_name in ((body_cycles, "BSDF"), (diffuse_bsdf.outputs[0], "EEVEE BSDF")):
         body = b.node("ShaderNodeAddShader")
@@ -328,6 +354,6 @@ def build_node_group():
         b.link(fiber.outputs[0], body.inputs[1])
         total = b.node("ShaderNodeAddShader")
         b.link(body.outputs[0], total.inputs[0])
-        b.link(glossy.outputs[0], total.inputs[1])
+        b.link(coat.outputs[0], total.inputs[1])
         b.link(total.outputs[0], outputs.inputs[out_name])
     return group

@@ -43,78 +43,9 @@ import numpy as np
 from .. import geometry
 from ..formats import InputError
 from ..model import canonical_axis
+from .noise3 import fbm3, hash_unit, value_noise3  # noqa: F401 (wood.hash_unit etc. stay importable)
+from .wood_figure import birdseye, rays
 from .wood_species import PRESETS, Species  # noqa: F401 (the presets live there)
-
-
-# --------------------------------------------------------------------------- hashed noise
-
-_PRIMES = (np.uint64(0x9E3779B97F4A7C15), np.uint64(0xC2B2AE3D27D4EB4F), np.uint64(0x165667B19E3779F9),
-           np.uint64(0xD6E8FEB86659FD93))
-
-
-def _mix(h):
-    """splitmix64's finaliser on a uint64 array."""
-    h = h ^ (h >> np.uint64(30))
-    h = h * np.uint64(0xBF58476D1CE4E5B9)
-    h = h ^ (h >> np.uint64(27))
-    h = h * np.uint64(0x94D049BB133111EB)
-    return h ^ (h >> np.uint64(31))
-
-
-def hash_unit(seed, *coords):
-    """A uniform number in [0, 1) per element, a hash of integer lattice ``coords`` and ``seed``."""
-    shape = np.broadcast_shapes(*(np.shape(c) for c in coords))
-    h = np.full(shape, np.uint64(seed & 0xFFFFFFFFFFFFFFFF), np.uint64)
-    for k, c in enumerate(coords):
-        lattice = np.broadcast_to(np.asarray(c).astype(np.int64), shape).view(np.uint64)
-        h = _mix(h ^ (lattice * _PRIMES[k]))
-    return (h >> np.uint64(11)).astype(np.float64) * (1.0 / 2 ** 53)
-
-
-def value_noise3(seed, x, y, z):
-    """Smooth lattice noise in [-1, 1] at (x, y, z) (lattice units) and its gradient."""
-    xi, yi, zi = np.floor(x), np.floor(y), np.floor(z)
-    tx, ty, tz = x - xi, y - yi, z - zi
-    sx, sy, sz = tx * tx * (3 - 2 * tx), ty * ty * (3 - 2 * ty), tz * tz * (3 - 2 * tz)
-    dx, dy, dz = 6 * tx * (1 - tx), 6 * ty * (1 - ty), 6 * tz * (1 - tz)
-    xi, yi, zi = xi.astype(np.int64), yi.astype(np.int64), zi.astype(np.int64)
-    c = {}
-    for a in (0, 1):
-        for b in (0, 1):
-            for e in (0, 1):
-                c[a, b, e] = 2.0 * hash_unit(seed, xi + a, yi + b, zi + e) - 1.0
-    # Trilinear in the smoothstepped weights.
-    x00 = c[0, 0, 0] + sx * (c[1, 0, 0] - c[0, 0, 0])
-    x10 = c[0, 1, 0] + sx * (c[1, 1, 0] - c[0, 1, 0])
-    x01 = c[0, 0, 1] + sx * (c[1, 0, 1] - c[0, 0, 1])
-    x11 = c[0, 1, 1] + sx * (c[1, 1, 1] - c[0, 1, 1])
-    y0 = x00 + sy * (x10 - x00)
-    y1 = x01 + sy * (x11 - x01)
-    value = y0 + sz * (y1 - y0)
-    # Gradient.
-    gx0 = (c[1, 0, 0] - c[0, 0, 0]) + sy * ((c[1, 1, 0] - c[0, 1, 0]) - (c[1, 0, 0] - c[0, 0, 0]))
-    gx1 = (c[1, 0, 1] - c[0, 0, 1]) + sy * ((c[1, 1, 1] - c[0, 1, 1]) - (c[1, 0, 1] - c[0, 0, 1]))
-    gx = dx * (gx0 + sz * (gx1 - gx0))
-    gy = dy * ((x10 - x00) + sz * ((x11 - x01) - (x10 - x00)))
-    gz = dz * (y1 - y0)
-    return value, gx, gy, gz
-
-
-def fbm3(seed, x, y, z, octaves=3):
-    """Fractal sum of :func:`value_noise3` (amplitude halves, frequency doubles); value in about
-    [-1, 1] and its gradient in the units of (x, y, z)."""
-    value, gx, gy, gz = (np.zeros_like(x) for _ in range(4))
-    amplitude, norm, freq = 1.0, 0.0, 1.0
-    for octave in range(octaves):
-        v, a, b, c = value_noise3(seed + 7919 * octave, x * freq, y * freq, z * freq)
-        value += amplitude * v
-        gx += amplitude * freq * a
-        gy += amplitude * freq * b
-        gz += amplitude * freq * c
-        norm += amplitude
-        amplitude *= 0.5
-        freq *= 2.0
-    return value / norm, gx / norm, gy / norm, gz / norm
 
 
 def _smoothstep(e0, e1, x):
@@ -207,6 +138,7 @@ def _fields(board, row_begin, row_end):
     D, D_s, D_z = amp * d, amp * ds / 40.0, amp * dz / 120.0
     a_t = np.full_like(r, math.tan(math.radians(sp.spiral_deg)))
     eye = np.zeros_like(r)
+    s_f = s                                   # the tangential coordinate the fibers keep (bird's eye: swirled)
     fig = sp.figure
     if fig == "curly":
         # Fibers wave radially along the stem: the ring surfaces ripple with period figure_period.
@@ -223,25 +155,11 @@ def _fields(board, row_begin, row_end):
         band = np.tanh(2.5 * np.sin(2 * math.pi * (r + D) / sp.figure_period + 2.0 * ph))
         a_t = a_t + np.tan(math.radians(sp.figure_deg) * band)
     elif fig == "birdseye":
-        # Conical dimples of the rings toward the pith, on a jittered lattice of (s, Z).
-        cell = sp.figure_period
-        ci, cj = np.floor(s / cell), np.floor(Z / (0.8 * cell))
-        for di in (-1, 0, 1):
-            for dj in (-1, 0, 1):
-                i, j = ci + di, cj + dj
-                seed = board.seed_of("eye")
-                present = hash_unit(seed, i, j, 0) < 0.8
-                sc = (i + 0.2 + 0.6 * hash_unit(seed, i, j, 1)) * cell
-                zc = (j + 0.2 + 0.6 * hash_unit(seed, i, j, 2)) * 0.8 * cell
-                radius = 0.4 + 0.5 * hash_unit(seed, i, j, 3)
-                q = ((s - sc) ** 2 + (Z - zc) ** 2) / radius ** 2
-                bump = np.where(present, sp.figure_deg * np.exp(-q), 0.0)
-                D = D + bump
-                eye = eye + bump / sp.figure_deg
-                D_s = D_s - bump * 2 * (s - sc) / radius ** 2
-                D_z = D_z - bump * 2 * (Z - zc) / radius ** 2
+        # Conical dimples of the rings toward the pith; the fibers flow round them (wood_figure).
+        e_D, e_s, e_z, s_f, psi_s, psi_z, eye = birdseye(board, s, Z)
+        D, D_s, D_z = D + e_D, D_s + e_s, D_z + e_z
+        a_t = a_t - psi_z / psi_s
     r_eff = r + D
-    eye = np.clip(eye, 0.0, 1.0)
 
     # Ring index and the position in the ring.
     k = np.clip(np.searchsorted(board.ring_edges, r_eff, side="right") - 1, 0, len(board.ring_widths) - 1)
@@ -271,14 +189,22 @@ def _fields(board, row_begin, row_end):
     fz = np.ones_like(r)
 
     # Vessels: a jittered lattice of the cross-section (s, r_eff), finite segments along Z.
-    pore, pore_depth = _vessels(board, s, r_eff, Z, p_mm)
-    # Rays: lens-shaped radial sheets on a lattice of (s, Z).
-    ray = _rays(board, s, r_eff, Z, p_mm)
+    pore, pore_depth = _vessels(board, s_f, r_eff, Z, p_mm)
+    # Rays: wandering lens-shaped radial sheets on a lattice of (s, Z) (wood_figure.rays).
+    ray, ray_slope = rays(board, s_f, r_eff, Z, p_mm)
+    ray_edge = np.zeros_like(ray)
     if sp.ray_contrast > 0 and sp.ray_radial > 0:
-        # Ray tissue runs radially (where a ray fills the pixel: a sliver does not turn it).
+        # Ray tissue runs radially, along the sheet's own wander. The axis switches where the ray
+        # covers half the pixel (a gradual turn passes every azimuth in between, and one of them
+        # catches the light: a bright outline); the cells at the ray's border (coverage near 0.5)
+        # scatter without a fiber highlight, so the flake's highlight fades out at its edge.
         norm = np.sqrt(fx * fx + fy * fy + fz * fz)
-        m = sp.ray_radial * _smoothstep(0.4, 0.95, ray)
-        fx, fy, fz = (1 - m) * fx / norm + m * rx, (1 - m) * fy / norm + m * ry, (1 - m) * fz / norm
+        m = sp.ray_radial * (ray > 0.5)
+        ray_edge = np.exp(-((ray - 0.5) / 0.2) ** 2) * (ray > 0)
+        tx, ty = -ry, rx
+        gx_, gy_ = rx + ray_slope * tx, ry + ray_slope * ty
+        gn = np.sqrt(gx_ * gx_ + gy_ * gy_)
+        fx, fy, fz = (1 - m) * fx / norm + m * gx_ / gn, (1 - m) * fy / norm + m * gy_ / gn, (1 - m) * fz / norm
 
     # Into the image frame: board axes, then the grain azimuth.
     fu = fx * board.e_u[0] + fy * board.e_u[1] + fz * board.e_u[2]
@@ -291,8 +217,15 @@ def _fields(board, row_begin, row_end):
     # Colour: ring profile, ring-to-ring and streak variation, then pores and rays.
     seed = board.seed_of("colour")
     per_ring = 1.0 + 0.14 * (2 * hash_unit(seed, k, 0) - 1)
-    streak, _, _, _ = fbm3(seed + 1, s / 3.0, r_eff / 2.0, Z / 60.0, 3)
-    tone = per_ring * (1.0 + 0.1 * streak) * (1.0 - 0.25 * eye)
+    streak, _, _, _ = fbm3(seed + 1, s_f / 3.0, r_eff / 2.0, Z / 60.0, 3)
+    tone = per_ring * (1.0 + 0.1 * streak) * (1.0 - 0.3 * eye)
+    if sp.fiber_streak > 0:
+        # Fine streaks along the fibers (bundles of fibers of a slightly different tone).
+        fine, _, _, _ = fbm3(seed + 3, s_f / 0.5, r_eff / 0.4, Z / 8.0, 2)
+        tone = tone * (1.0 + sp.fiber_streak * fine)
+    if sp.end_grain_dark > 0:
+        # Cut fiber ends (where the fibers dive into the face) take up the finish and look darker.
+        tone = tone * (1.0 - sp.end_grain_dark * np.abs(fiber[..., 2]))
     early, late = np.asarray(sp.earlywood), np.asarray(sp.latewood)
     diffuse = (early + (late - early) * latewood[..., None]) * tone[..., None]
     pore_mix = (sp.pore_opacity * pore)[..., None]
@@ -300,14 +233,15 @@ def _fields(board, row_begin, row_end):
     ray_mix = (sp.ray_contrast * ray)[..., None]
     diffuse = diffuse * (1 - ray_mix) + np.asarray(sp.ray_color) * tone[..., None] * ray_mix
 
-    tint, _, _, _ = fbm3(seed + 2, s / 2.0, r_eff / 1.5, Z / 30.0, 2)
+    tint, _, _, _ = fbm3(seed + 2, s_f / 2.0, r_eff / 1.5, Z / 30.0, 2)
     fiber_color = np.asarray(sp.fiber_color) * (1.0 + 0.3 * tint)[..., None] * (1.0 - 0.3 * latewood)[..., None]
     fiber_color = fiber_color * (1.0 - pore)[..., None] * (1.0 + (sp.ray_fiber_gain - 1.0) * ray)[..., None]
+    fiber_color = fiber_color * (1.0 - 0.85 * ray_edge)[..., None]
 
     b_early, b_late = sp.highlight_width
-    wn, _, _, _ = fbm3(board.seed_of("width"), s / 4.0, r_eff / 2.0, Z / 20.0, 2)
+    wn, _, _, _ = fbm3(board.seed_of("width"), s_f / 4.0, r_eff / 2.0, Z / 20.0, 2)
     beta = (b_early + (b_late - b_early) * latewood) * (1.0 + 0.25 * wn)
-    beta = beta + (0.3 - beta) * pore * 0.7
+    beta = beta + (0.3 - beta) * np.maximum(pore * 0.7, 0.5 * ray_edge)
 
     height_mm = sp.raised_grain_um * 1e-3 * latewood - pore_depth
     return {"diffuse": np.clip(diffuse, 0, 1).astype(np.float32),
@@ -362,36 +296,6 @@ def _vessels(board, s, r, Z, p_mm):
     depth_scale = np.minimum(1.0, 2 * radius / (sp.earlywood_vessel_um * 1e-3))
     depth = sp.pore_depth_um * 1e-3 * depth_scale * np.maximum(bowl, cover * 0.5) * (radius > 0)
     return cover, depth * (cover > 0)
-
-
-def _rays(board, s, r, Z, p_mm):
-    """Coverage in [0, 1] of ray tissue at tree points (s, r, Z)."""
-    sp = board.species
-    if sp.ray_contrast <= 0:
-        return np.zeros_like(s)
-    seed = board.seed_of("ray")
-    cs, cz = sp.ray_spacing, sp.ray_height * 1.4
-    # Rays are not flat: their tangential position wanders with the radius and along the stem.
-    wob, _, _, _ = fbm3(seed + 9, s / 5.0, r / 25.0, Z / 30.0, 2)
-    s_w = s + 0.4 * sp.ray_width_um * 1e-3 * wob
-    i = np.floor(s_w / cs)
-    out = np.zeros_like(s)
-    wob2, _, _, _ = fbm3(seed + 10, s / 2.0, r / 3.0, Z / 3.0, 2)     # ragged edges
-    for dj in (0, 1):
-        # Two staggered lattices along Z, so rays overlap in height as they do.
-        zz = Z / cz + 0.5 * dj
-        j = np.floor(zz)
-        rseg = np.floor(r / (8.0 * sp.ray_height + 10.0))
-        sc = (i + 0.3 + 0.4 * hash_unit(seed, i, j, dj, 1)) * cs
-        zc = j + 0.5 + 0.1 * (2 * hash_unit(seed, i, j, dj, 2) - 1)
-        half_h = 0.5 * sp.ray_height * (0.5 + 0.8 * hash_unit(seed, i, j, dj, 3)) / cz
-        half_w = 0.5e-3 * sp.ray_width_um * (0.5 + 0.8 * hash_unit(seed, i, j, dj, 4)) * (1 + 0.5 * wob2)
-        present = hash_unit(seed, i, j, dj, rseg) < 0.75
-        lens = np.clip(1 - ((zz - zc) / half_h) ** 2, 0, 1)
-        w_here = half_w * lens
-        cover = np.clip((w_here - np.abs(s_w - sc)) / p_mm + 0.5, 0, 1) * np.minimum(1.0, 2 * w_here / p_mm)
-        out = np.maximum(out, np.where(present & (lens > 0), cover, 0.0))
-    return out
 
 
 # --------------------------------------------------------------------------- entry points

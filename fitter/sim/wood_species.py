@@ -49,8 +49,11 @@ class Species:
     # Figure.
     figure: str = "none"               # none | curly | ribbon | birdseye
     figure_deg: float = 0.0            # fiber angle amplitude of the figure
-    figure_period: float = 10.0        # curly: along the stem; ribbon: radial; bird's eye: spacing
+    figure_period: float = 10.0        # curly: along the stem; ribbon: radial; bird's eye: lattice spacing
     spiral_deg: float = 0.0            # constant spiral grain
+    eye_radius: float = 0.5            # bird's eye: median radius of an eye across the grain
+    fiber_streak: float = 0.0          # fine streaks along the fibers in the colour (amplitude)
+    end_grain_dark: float = 0.0        # darkening where the fibers dive into the face (times sin elevation)
     # Fiber highlight and relief.
     highlight_width: tuple = (0.16, 0.08)   # beta (earlywood, latewood), radians
     raised_grain_um: float = 3.0       # latewood above earlywood
@@ -78,7 +81,7 @@ PRESETS = {
     # Red oak, flat-sawn: cathedrals, open earlywood pores, ray dashes.
     "oak": Species(**_OAK, cut_deg=4.0, runout_deg=3.5, pith_distance=140.0, grain_azimuth_deg=8.0),
     # The same oak quarter-sawn: straight ring stripes, ray flake.
-    "oak_quartered": Species(**_OAK, cut_deg=84.0, runout_deg=1.0, pith_distance=180.0, grain_azimuth_deg=2.0),
+    "oak_quartered": Species(**_OAK, cut_deg=87.0, runout_deg=1.0, pith_distance=180.0, grain_azimuth_deg=2.0),
     # White ash, flat-sawn: ring-porous, pale, no broad rays.
     "ash": Species(
         earlywood=_srgb(220, 194, 150), latewood=_srgb(196, 164, 118), pore_color=_srgb(120, 96, 62),
@@ -114,12 +117,12 @@ PRESETS = {
     "birdseye": Species(
         earlywood=_srgb(234, 208, 170), latewood=_srgb(222, 190, 146), pore_color=_srgb(170, 136, 96),
         ray_color=_srgb(214, 170, 118), fiber_color=(0.26, 0.21, 0.14),
-        ring_width=2.5, latewood_start=0.85, latewood_softness=0.12, ring_distortion=0.8,
+        ring_width=1.6, latewood_start=0.85, latewood_softness=0.12, ring_distortion=0.8,
         porosity="diffuse", earlywood_vessel_um=70.0, latewood_vessel_um=50.0, vessel_cell_um=(200.0, 200.0),
         vessel_probability=(0.45, 0.3), vessel_length=3.0, pore_depth_um=8.0, pore_opacity=0.3,
         ray_width_um=90.0, ray_height=0.7, ray_spacing=0.35, ray_contrast=0.25, ray_fiber_gain=1.2,
         cut_deg=0.0, runout_deg=1.0, pith_distance=160.0, grain_azimuth_deg=0.0,
-        figure="birdseye", figure_deg=0.5, figure_period=6.0,
+        figure="birdseye", figure_deg=0.35, figure_period=4.0, eye_radius=0.6, fiber_streak=0.06, end_grain_dark=0.6,
         highlight_width=(0.12, 0.07), raised_grain_um=1.0),
     # Honduras mahogany, quarter-sawn ribbon: interlocked grain, diffuse-porous.
     "mahogany": Species(

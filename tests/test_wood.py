@@ -146,3 +146,43 @@ def test_the_simulators_truth_carries_height_and_the_normal_it_was_shaded_with(t
                       surface=relief.Relief(normals=True, shadows=False))
     truth = formats.load_maps(tmp_path / "relief" / "truth")
     np.testing.assert_allclose(truth.extra["normal"], maps.extra["normal"], atol=1e-6)
+
+
+@pytest.fixture(scope="module")
+def birdseye_board():
+    """A 4 x 2.4 cm flat-sawn bird's eye board at 0.1 mm, grain along x, with nothing but its rings
+    and eyes; the eyes' cores (``_eye`` > 0.5) labelled."""
+    from scipy import ndimage
+    sp = _plain(wood.PRESETS["birdseye"], figure="birdseye", runout_deg=0.0, grain_azimuth_deg=0.0)
+    band = wood.generate_rows(sp, 0, 400, 240, 1e-4, 0, 240)
+    labels, count = ndimage.label(band["_eye"] > 0.5)
+    return band, labels, count
+
+
+def test_birdseye_eyes_vary_in_size_and_are_long_along_the_grain(birdseye_board):
+    from scipy import ndimage
+    band, labels, count = birdseye_board
+    assert count >= 10
+    areas = ndimage.sum(np.ones(labels.shape), labels, range(1, count + 1))
+    assert areas.std() / areas.mean() > 0.5                 # many small eyes, a few big ones
+    boxes = ndimage.find_objects(labels)
+    along = np.array([b[1].stop - b[1].start for b in boxes], float)
+    across = np.array([b[0].stop - b[0].start for b in boxes], float)
+    big = areas >= 6
+    assert big.sum() >= 5 and np.median(along[big] / across[big]) > 1.2
+
+
+def test_birdseye_fibers_swirl_round_the_eyes_and_dive_into_them(birdseye_board):
+    """Within 1 mm of an eye the fiber axis turns in the face (azimuth) and dives (elevation); far
+    from every eye it runs straight along the grain."""
+    from scipy import ndimage
+    band, labels, _ = birdseye_board
+    fiber = band["fiber_direction"].astype(np.float64)
+    azimuth = np.degrees(np.abs(np.arctan2(fiber[..., 1], fiber[..., 0])))
+    azimuth = np.minimum(azimuth, 180 - azimuth)
+    elevation = np.abs(elevation_deg(fiber))
+    distance_mm = ndimage.distance_transform_edt(labels == 0) * 0.1
+    near, far = (distance_mm > 0) & (distance_mm < 1.0), distance_mm > 6.0
+    assert near.mean() > 0.02 and far.mean() > 0.05
+    assert np.percentile(azimuth[near], 90) > 10 and np.percentile(azimuth[far], 99) < 3
+    assert np.percentile(elevation[near], 90) > 4 and np.percentile(elevation[far], 99) < 1

@@ -250,7 +250,7 @@ def _fields(board, row_begin, row_end):
             "highlight_width": np.clip(beta, 0.02, 0.5).astype(np.float32),
             "height": height_mm * 1e-3,
             "_latewood": latewood.astype(np.float32), "_pore": pore.astype(np.float32),
-            "_ray": ray.astype(np.float32)}
+            "_ray": ray.astype(np.float32), "_eye": eye.astype(np.float32)}
 
 
 def _ring_fraction(board, r):

@@ -139,6 +139,7 @@ def _fields(board, row_begin, row_end):
     a_t = np.full_like(r, math.tan(math.radians(sp.spiral_deg)))
     eye = np.zeros_like(r)
     s_f = s                                   # the tangential coordinate the fibers keep (bird's eye: swirled)
+    disorder = 0.0
     fig = sp.figure
     if fig == "curly":
         # Fibers wave radially along the stem: the ring surfaces ripple with period figure_period.
@@ -159,6 +160,8 @@ def _fields(board, row_begin, row_end):
         e_D, e_s, e_z, s_f, psi_s, psi_z, eye = birdseye(board, s, Z)
         D, D_s, D_z = D + e_D, D_s + e_s, D_z + e_z
         a_t = a_t - psi_z / psi_s
+        # The turned and diving fibers round an eye are less ordered: a wider highlight there.
+        disorder = np.clip(np.abs(psi_z / psi_s) / 0.2 + np.hypot(e_s, e_z) / 0.2, 0.0, 1.0)
     r_eff = r + D
 
     # Ring index and the position in the ring.
@@ -240,7 +243,7 @@ def _fields(board, row_begin, row_end):
 
     b_early, b_late = sp.highlight_width
     wn, _, _, _ = fbm3(board.seed_of("width"), s_f / 4.0, r_eff / 2.0, Z / 20.0, 2)
-    beta = (b_early + (b_late - b_early) * latewood) * (1.0 + 0.25 * wn)
+    beta = (b_early + (b_late - b_early) * latewood) * (1.0 + 0.25 * wn) * (1.0 + 1.2 * disorder)
     beta = beta + (0.3 - beta) * np.maximum(pore * 0.7, 0.5 * ray_edge)
 
     height_mm = sp.raised_grain_um * 1e-3 * latewood - pore_depth

@@ -186,3 +186,27 @@ def test_birdseye_fibers_swirl_round_the_eyes_and_dive_into_them(birdseye_board)
     assert near.mean() > 0.02 and far.mean() > 0.05
     assert np.percentile(azimuth[near], 90) > 10 and np.percentile(azimuth[far], 99) < 3
     assert np.percentile(elevation[near], 90) > 4 and np.percentile(elevation[far], 99) < 1
+
+
+def test_quarter_sawn_oak_flakes_are_ragged_and_of_every_size_and_their_border_has_no_highlight():
+    """Wandering ray sheets met by a face 3 degrees off the radius: many flakes, of very different
+    areas, ragged (they fill less of their bounding box than an ellipse's pi / 4), as long across
+    the ring stripes as along them or longer; at a flake's border (the fiber axis switches there) the
+    fiber highlight is weaker than inside or outside it (no bright outline)."""
+    from scipy import ndimage
+    sp = dataclasses.replace(wood.PRESETS["oak_quartered"], grain_azimuth_deg=0.0)
+    band = wood.generate_rows(sp, 1, 800, 800, 1.28e-4, 0, 800)       # 10 x 10 cm, grain along x
+    ray = band["_ray"]
+    labels, count = ndimage.label(ray > 0.5)
+    areas = ndimage.sum(np.ones(ray.shape), labels, range(1, count + 1))
+    boxes = ndimage.find_objects(labels)
+    along = np.array([b[1].stop - b[1].start for b in boxes], float)
+    across = np.array([b[0].stop - b[0].start for b in boxes], float)
+    big = areas >= 20
+    assert big.sum() >= 10
+    assert areas[big].std() / areas[big].mean() > 0.5
+    assert np.median(areas[big] / (along[big] * across[big])) < 0.65
+    assert np.median(across[big] / along[big]) > 0.9
+    k_f = band["fiber_color"].mean(-1)
+    border = k_f[(ray > 0.3) & (ray < 0.7)].mean()
+    assert border < 0.6 * min(k_f[ray > 0.95].mean(), k_f[ray == 0].mean())

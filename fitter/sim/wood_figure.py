@@ -94,7 +94,7 @@ def rays(board, s, r, Z, p_mm):
     w_mm = sp.ray_width_um * 1e-3
     # The wander of the sheets (shared by all) along the radius and the stem: the local grain's
     # angle changes by a few degrees, so a sheet moves by a few of its widths over its height.
-    wob, _, w_r, _ = fbm3(seed + 9, s / 5.0, r / 15.0, Z / 18.0, 3)
+    wob, _, w_r, _ = fbm3(seed + 9, s / 5.0, r / 15.0, Z / 10.0, 3)
     amp = 2.0 * w_mm
     s_w = s + amp * wob
     slope_r = amp * w_r / 15.0

@@ -191,8 +191,9 @@ def test_birdseye_fibers_swirl_round_the_eyes_and_dive_into_them(birdseye_board)
 def test_quarter_sawn_oak_flakes_are_ragged_and_of_every_size_and_their_border_has_no_highlight():
     """Wandering ray sheets met by a face 3 degrees off the radius: many flakes, of very different
     areas, ragged (they fill less of their bounding box than an ellipse's pi / 4), as long across
-    the ring stripes as along them or longer; at a flake's border (the fiber axis switches there) the
-    fiber highlight is weaker than inside or outside it (no bright outline)."""
+    the ring stripes as along them or longer; at a flake's border the fiber axis switches from along the
+    grain to across it with nothing in between (a gradual turn passes the azimuths between, and one of
+    them catches the light: a bright outline)."""
     from scipy import ndimage
     sp = dataclasses.replace(wood.PRESETS["oak_quartered"], grain_azimuth_deg=0.0)
     band = wood.generate_rows(sp, 1, 800, 800, 1.28e-4, 0, 800)       # 10 x 10 cm, grain along x
@@ -207,6 +208,9 @@ def test_quarter_sawn_oak_flakes_are_ragged_and_of_every_size_and_their_border_h
     assert areas[big].std() / areas[big].mean() > 0.5
     assert np.median(areas[big] / (along[big] * across[big])) < 0.65
     assert np.median(across[big] / along[big]) > 0.9
-    k_f = band["fiber_color"].mean(-1)
-    border = k_f[(ray > 0.3) & (ray < 0.7)].mean()
-    assert border < 0.6 * min(k_f[ray > 0.95].mean(), k_f[ray == 0].mean())
+    fiber = band["fiber_direction"].astype(np.float64)
+    azimuth = np.degrees(np.abs(np.arctan2(fiber[..., 1], fiber[..., 0])))
+    azimuth = np.minimum(azimuth, 180 - azimuth)
+    border = (ray > 0.3) & (ray < 0.7)
+    assert border.sum() > 1000
+    assert np.mean((azimuth[border] > 25) & (azimuth[border] < 65)) < 0.05

@@ -198,9 +198,9 @@ def _fields(board, row_begin, row_end):
     ray_edge = np.zeros_like(ray)
     if sp.ray_contrast > 0 and sp.ray_radial > 0:
         # Ray tissue runs radially, along the sheet's own wander. The axis switches where the ray
-        # covers half the pixel (a gradual turn passes every azimuth in between, and one of them
-        # catches the light: a bright outline); the cells at the ray's border (coverage near 0.5)
-        # scatter without a fiber highlight, so the flake's highlight fades out at its edge.
+        # covers half the pixel: a gradual turn passes every azimuth in between, and one of them
+        # catches the light (a bright outline round every flake). The cells at the ray's border
+        # scatter a little more broadly (k_f down by up to 30%, beta wider), so its edge is soft.
         norm = np.sqrt(fx * fx + fy * fy + fz * fz)
         m = sp.ray_radial * (ray > 0.5)
         ray_edge = np.exp(-((ray - 0.5) / 0.2) ** 2) * (ray > 0)
@@ -239,7 +239,7 @@ def _fields(board, row_begin, row_end):
     tint, _, _, _ = fbm3(seed + 2, s_f / 2.0, r_eff / 1.5, Z / 30.0, 2)
     fiber_color = np.asarray(sp.fiber_color) * (1.0 + 0.3 * tint)[..., None] * (1.0 - 0.3 * latewood)[..., None]
     fiber_color = fiber_color * (1.0 - pore)[..., None] * (1.0 + (sp.ray_fiber_gain - 1.0) * ray)[..., None]
-    fiber_color = fiber_color * (1.0 - 0.85 * ray_edge)[..., None]
+    fiber_color = fiber_color * (1.0 - 0.3 * ray_edge)[..., None]
 
     b_early, b_late = sp.highlight_width
     wn, _, _, _ = fbm3(board.seed_of("width"), s_f / 4.0, r_eff / 2.0, Z / 20.0, 2)

@@ -19,12 +19,13 @@ the maps have real size and any crop of a board is the same wood:
 - **vessels**: tubes along the fibers on a jittered lattice of the cross
   section, in the earlywood only (ring-porous) or everywhere (diffuse-porous),
   cut open as elongated dark, recessed streaks;
-- **rays**: thin radial sheets (lens-shaped in the tangential section): fine
+- **rays**: thin wandering radial sheets (lens-shaped in the tangential section): fine
   dashes on a flat-sawn face, broad flakes (oak) on a quarter-sawn one, where
   the fibers inside them run radially;
 - **figure**: curly (the fibers wave along the stem, radially), ribbon
   (interlocked grain: the spiral angle alternates with the radius), bird's
-  eye (small conical dimples of the rings toward the pith);
+  eye (dimples of the rings toward the pith, of varied size and in clusters, the fibers
+  flowing round them: :mod:`fitter.sim.wood_figure`);
 - **relief**: pores are depressions, latewood stands a few micrometres proud
   of earlywood (raised grain); the height map's normal comes with it.
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import collections
 import concurrent.futures
+import contextlib
 import dataclasses
 import os
 import time
@@ -81,10 +82,21 @@ def fit_rows(capture, row_begin, row_end, options=None, progress=null_progress, 
     fitting thread of this process; the stats name the backend ("backend")."""
     run = run or RunOptions()
     threads = 1 if not overlap else max(1, run.threads or min(2, os.cpu_count() or 1))
-    with kernels.using(run.backend, threads=threads) as backend:
+    with kernels.using(run.backend, threads=threads) as backend, _one_blas_thread():
         maps, stats = _fit_rows(capture, row_begin, row_end, options, progress, rings, overlap, sink, bands, run)
     stats["backend"] = backend.name
     return maps, stats
+
+
+def _one_blas_thread():
+    """One BLAS thread while the fit runs, as in its worker processes (OPENBLAS_NUM_THREADS=1): the
+    bands are the parallel work, and a threaded BLAS rounds its matrix-vector sums by its thread
+    count, so the maps would depend on where the fit ran. Without threadpoolctl (Blender), as is."""
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:
+        return contextlib.nullcontext()
+    return threadpool_limits(1, user_api="blas")
 
 
 def _fit_rows(capture, row_begin, row_end, options=None, progress=null_progress, rings=None, overlap=True, sink=None,

@@ -273,7 +273,9 @@ def test_apply_material(fitted, work):
                                            fiber_gain=1.5, relative_paths=True) == {"FINISHED"}
     material = cube.data.materials[0]
     textures = [node for node in material.node_tree.nodes if node.bl_idname == "ShaderNodeTexImage"]
-    assert len({node.image for node in textures}) == 4  # three lookups per map (shaders/texturing.py)
+    # three lookups per map (shaders/texturing.py); the fit of a radiance capture writes a normal map too
+    stems = sorted(Path(node.image.filepath).stem for node in {node.image: node for node in textures}.values())
+    assert stems == sorted(list(formats.MAP_NAMES) + ["normal"]), stems
     for node in textures:
         assert node.image.colorspace_settings.is_data, node.image.name
         assert node.image.colorspace_settings.name == "Non-Color"

@@ -41,9 +41,10 @@ def test_pooling_keeps_a_curly_figure(tmp_path):
     assert s["fiber_deg_p95"] <= 0.5 and s["anyview_under_5pct"] >= 0.98
 
 
-def test_thesis_method_has_no_tail_search_and_no_normals():
+def test_thesis_method_has_no_tail_search_no_normals_and_no_robust_refits():
     options = fitting.thesis_options()
     assert options.tail_elevations_deg == () and not options.pool_axes and not options.fit_normals
+    assert options.robust_iterations == 0 and options.select_lobe
 
 
 def test_anyview_rerender_error_sees_what_the_overhead_camera_misses():

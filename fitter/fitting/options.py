@@ -77,9 +77,10 @@ class FitOptions:
 
 def thesis_options(**overrides):
     """The thesis method alone (Algorithm 1, ``fit --fast``): one fold axis, the IRLS
-    elevation and width, linear colours; no extra starts, no tail search, no model refinement and
-    no per-pixel normal (its Gauss-Newton needs the refined lobe: on the thesis's lobe it takes up the
-    lobe's error, and costs several times the fast fit). The robust colours and the model
-    selection stay."""
+    elevation and width, linear colours; no extra starts, no tail search, no model refinement, no
+    per-pixel normal (its Gauss-Newton needs the refined lobe: on the thesis's lobe it takes up the
+    lobe's error) and no robust refits (they made the fast fit 5x slower: 256 x 256 x 100, 6.0 s
+    against 1.3 s). The model selection stays (a fiberless pixel still gets k_f = 0)."""
     return FitOptions(**{"refine_iterations": 0, "axis_candidates": 1, "elevation_starts_deg": (),
-                        "tail_elevations_deg": (), "pool_axes": False, "fit_normals": False, **overrides})
+                        "tail_elevations_deg": (), "pool_axes": False, "fit_normals": False,
+                        "robust_iterations": 0, **overrides})

@@ -105,3 +105,15 @@ class Scalar:
     def where(self, a, b):
         """self (0 or 1) ? a : b."""
         return self * a + (1.0 - self) * b
+
+
+def new_socket(group, name, in_out, socket_type, default=None, min_value=None, max_value=None, description=""):
+    """A node group interface socket with its default and range (None: Blender's)."""
+    socket = group.interface.new_socket(name, in_out=in_out, socket_type=socket_type, description=description)
+    if default is not None:
+        socket.default_value = default
+    if min_value is not None:
+        socket.min_value = min_value
+    if max_value is not None:
+        socket.max_value = max_value
+    return socket

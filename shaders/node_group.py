@@ -10,7 +10,7 @@ import math
 
 import bpy
 
-from .node_builder import NodeBuilder, Scalar
+from .node_builder import NodeBuilder, Scalar, new_socket as _new_socket
 
 NODE_GROUP_NAME = "Woodscan Wood BSDF"
 # Largest tilt (radians) of the fiber lobe's normal N' (the OSL's MaxTilt).
@@ -107,17 +107,6 @@ def _mean_transmittance_fit():
         r_p = (eta * mu - cos_t) / (eta * mu + cos_t)
         means.append(np.mean((1 - 0.5 * (r_s ** 2 + r_p ** 2)) * 2 * mu))
     return [float(c) for c in np.polyfit(etas, means, 2)]
-
-
-def _new_socket(group, name, in_out, socket_type, default=None, min_value=None, max_value=None, description=""):
-    socket = group.interface.new_socket(name, in_out=in_out, socket_type=socket_type, description=description)
-    if default is not None:
-        socket.default_value = default
-    if min_value is not None:
-        socket.min_value = min_value
-    if max_value is not None:
-        socket.max_value = max_value
-    return socket
 
 
 def build_node_group():

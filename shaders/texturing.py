@@ -31,7 +31,7 @@ import math
 
 import bpy
 
-from .node_builder import NodeBuilder, Scalar
+from .node_builder import NodeBuilder, Scalar, new_socket as _socket
 
 MAPPING_GROUP = "Woodscan Mapping"
 BLEND_GROUP = "Woodscan Tile Blend"
@@ -39,17 +39,6 @@ VERSION = 2
 # Sharpness of the blend weights (w^GAMMA, normalised): narrower seams between patches.
 GAMMA = 3.0
 TAPS = ("A", "B", "C")
-
-
-def _socket(group, name, in_out, socket_type, default=None, min_value=None, max_value=None, description=""):
-    socket = group.interface.new_socket(name, in_out=in_out, socket_type=socket_type, description=description)
-    if default is not None:
-        socket.default_value = default
-    if min_value is not None:
-        socket.min_value = min_value
-    if max_value is not None:
-        socket.max_value = max_value
-    return socket
 
 
 def _fresh_group(name):

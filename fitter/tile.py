@@ -139,12 +139,12 @@ def _cut_path(cost, low, high):
         step = np.argmin(options, axis=0)
         back[y] = step - 1
         total = np.take_along_axis(options, step[None], 0)[0] + local[y]
-    closing = np.full(count, np.inf)
-    ends = np.zeros(count, int)
-    for start in range(count):
-        near = range(max(0, start - 1), min(count, start + 2))
-        best = min(near, key=lambda p: total[start, p])
-        closing[start], ends[start] = total[start, best], best
+    # The cut closes on itself (wraps round): it ends within one column of where it started.
+    starts = np.arange(count)
+    padded = np.pad(total, ((0, 0), (1, 1)), constant_values=np.inf)
+    near = np.stack([padded[starts, starts + k] for k in range(3)])     # ends start - 1, start, start + 1
+    pick = np.argmin(near, axis=0)
+    closing, ends = near[pick, starts], starts + pick - 1
     start = int(np.argmin(closing))
     path = np.zeros(rows, int)
     path[-1] = ends[start]

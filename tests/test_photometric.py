@@ -201,14 +201,8 @@ def test_light_intensities_estimated_from_the_data(tmp_path):
     import sys
     from pathlib import Path
     sys.path.insert(0, str(Path(__file__).resolve().parent / "bench"))
-    import photometric as bench
-    from fitter.sim import relief, rig, simulate
-    noise = simulate.Noise(relative=0.01, led_error=0.1, seed=3)
-    truth = bench.stone(20, 2e-5)
-    the_rig = rig.Rig(rings=bench.rings([30, 60], 30), width=20, height=20, pixel_pitch_m=2e-5, values="radiance")
-    simulate.simulate(truth, the_rig, noise, tmp_path / "cap", dtype="float", surface=relief.Relief(True, False, 1.0))
-    rng = np.random.default_rng(noise.seed + simulate.NOISE_SEED_OFFSET)
-    factor = simulate._led_factor(noise, 60, rng)
+    from light_gains import led_error_capture
+    factor = led_error_capture(tmp_path / "cap", 20)
     nominal_maps, nominal = run_fit(tmp_path / "cap")
     maps, report = run_fit(tmp_path / "cap", estimate_gains=True)
     gains = np.array(report["light_gains"]["gains"])

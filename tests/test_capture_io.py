@@ -199,6 +199,28 @@ def test_from_lp_makes_a_capture_that_fits(tmp_path):
 
 # --------------------------------------------------------------------------- Dask
 
+def test_one_blas_thread_holds_until_the_last_of_overlapping_fits_ends():
+    # dask's in-process workers run fits in threads whose limits overlap without nesting: the first
+    # fit to end must not lift the limit under the other (it did, and the maps then differed).
+    threadpoolctl = pytest.importorskip("threadpoolctl")
+    from fitter.pipeline.rows import _one_blas_thread
+
+    def blas_threads():
+        return {pool["num_threads"] for pool in threadpoolctl.threadpool_info() if pool["user_api"] == "blas"}
+
+    with threadpoolctl.threadpool_limits(2, user_api="blas"):
+        if blas_threads() != {2}:
+            pytest.skip("this BLAS does not take a thread count")
+        first, second = _one_blas_thread(), _one_blas_thread()
+        first.__enter__()
+        second.__enter__()
+        assert blas_threads() == {1}
+        first.__exit__(None, None, None)
+        assert blas_threads() == {1}
+        second.__exit__(None, None, None)
+        assert blas_threads() == {2}
+
+
 def test_dask_tiles_give_the_single_process_maps(tmp_path):
     from fitter.pipeline import distributed
     simulate_photos(tmp_path / "cap", preset="maple")

@@ -9,6 +9,7 @@ import concurrent.futures
 import contextlib
 import dataclasses
 import os
+import threading
 import time
 
 import numpy as np
@@ -88,15 +89,37 @@ def fit_rows(capture, row_begin, row_end, options=None, progress=null_progress, 
     return maps, stats
 
 
+_blas_lock = threading.Lock()
+_blas_users = 0
+_blas_limit = None
+
+
+@contextlib.contextmanager
 def _one_blas_thread():
     """One BLAS thread while the fit runs, as in its worker processes (OPENBLAS_NUM_THREADS=1): the
     bands are the parallel work, and a threaded BLAS rounds its matrix-vector sums by its thread
-    count, so the maps would depend on where the fit ran. Without threadpoolctl (Blender), as is."""
+    count, so the maps would depend on where the fit ran. The limit is process-wide, so fits in
+    several threads (dask's in-process workers) share it: the first in sets it, the last out puts the
+    count back (one fit's exit must not lift the limit under another). Without threadpoolctl
+    (Blender), as is."""
+    global _blas_users, _blas_limit
     try:
         from threadpoolctl import threadpool_limits
     except ImportError:
-        return contextlib.nullcontext()
-    return threadpool_limits(1, user_api="blas")
+        yield
+        return
+    with _blas_lock:
+        if _blas_users == 0:
+            _blas_limit = threadpool_limits(1, user_api="blas")
+        _blas_users += 1
+    try:
+        yield
+    finally:
+        with _blas_lock:
+            _blas_users -= 1
+            if _blas_users == 0:
+                _blas_limit.restore_original_limits()
+                _blas_limit = None
 
 
 def _fit_rows(capture, row_begin, row_end, options=None, progress=null_progress, rings=None, overlap=True, sink=None,

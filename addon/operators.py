@@ -329,6 +329,14 @@ class WOODSCAN_OT_export_mitsuba(bpy.types.Operator, _Settings):
                 objects = _target_objects(context, self.object_names)
                 depsgraph = context.evaluated_depsgraph_get()
                 meshes = [scene_data.mesh_dict(obj, depsgraph) for obj in objects]
+                texturing = shader_materials().texturing
+                for obj, mesh in zip(objects, meshes):      # the scan placed as each object's material places it
+                    material = obj.active_material
+                    mesh["placement"] = (texturing.placement_of(material.node_tree)
+                                         if material is not None and material.node_tree is not None else None)
+                    if mesh["placement"] and mesh["placement"]["derepeat"]:
+                        self.report({"WARNING"}, f"{obj.name}: de-repetition is not exported; the Mitsuba "
+                                                 "scene repeats the scan")
                 lights = scene_data.light_dicts(scene)
                 if not lights:
                     raise formats.InputError("the scene has no point or sun light to export (LEDs are left out)")

@@ -220,11 +220,9 @@ def _preview_uv_unit_m(material):
     """How many metres one UV unit of the preview sphere spans, so the sphere shows ``material`` as the
     material places the scan: its Metres per UV when the scan sits at real size (images REPEAT; box
     projection ignores the UVs), else (the scan fills UV 0..1) one scan's width from maps.json."""
-    tree = material.node_tree
-    mapping = shader_materials().texturing.mapping_node(tree)
-    if mapping is not None and any(link.from_node == mapping and link.to_node.bl_idname == "ShaderNodeTexImage"
-                                   and link.to_node.extension == "REPEAT" for link in tree.links):
-        return float(mapping.inputs["Metres per UV"].default_value)
+    placed = shader_materials().texturing.placement_of(material.node_tree)
+    if placed is not None and placed["metres_per_uv"] is not None:
+        return placed["metres_per_uv"]
     try:
         doc = json.loads((Path(material["woodscan_maps_dir"]) / "maps.json").read_text())
         return doc["width"] * float(doc.get("pixel_pitch_m", 1e-5))

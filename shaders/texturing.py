@@ -311,6 +311,23 @@ def set_placement(tree, mapping, scan_size_m, metres_per_uv=None, scale=1.0, rot
             link.to_node.extension = "REPEAT" if physical else "EXTEND"
 
 
+def placement_of(tree):
+    """The placement :func:`set_placement` gave a material's tree, as its keyword arguments
+    (metres_per_uv, scale, rotation_deg, box, derepeat; metres_per_uv None: the scan fills UV
+    0..1, images EXTEND), or None where the tree has no Woodscan Mapping node."""
+    mapping = mapping_node(tree)
+    if mapping is None:
+        return None
+    inputs = mapping.inputs
+    box = inputs["Box Projection"].default_value > 0.5
+    physical = box or any(link.from_node == mapping and link.to_node.bl_idname == "ShaderNodeTexImage"
+                          and link.to_node.extension == "REPEAT" for link in tree.links)
+    return {"metres_per_uv": float(inputs["Metres per UV"].default_value) if physical else None,
+            "scale": float(inputs["Scale"].default_value),
+            "rotation_deg": float(inputs["Grain Rotation"].default_value), "box": box,
+            "derepeat": inputs["De-repetition"].default_value > 0.5}
+
+
 def map_means(files, doc, normal_file=None):
     """{"diffuse": rgb, "fiber_color": rgb, "highlight_width": float}: the maps' means (the blend's
     anchor), read band by band as :func:`fitter.formats.validate_maps` does; with ``normal_file``

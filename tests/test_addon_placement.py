@@ -146,6 +146,39 @@ def test_preview_sphere_uses_the_materials_uv_units(dev_addon, cherry):
     assert "Woodscan Preview" not in bpy.data.scenes
 
 
+def _ply_uvs(path):
+    """The (u, v) columns of a binary PLY written by fitter.mitsuba.write_ply (float32 vertex columns)."""
+    data = Path(path).read_bytes()
+    head, body = data.split(b"end_header\n", 1)
+    lines = head.decode("ascii").splitlines()
+    count = int(next(line.split()[-1] for line in lines if line.startswith("element vertex")))
+    names = [line.split()[-1] for line in lines if line.startswith("property float")]
+    import numpy as np
+    columns = np.frombuffer(body[:count * 4 * len(names)], "<f4").reshape(count, len(names))
+    return columns[:, [names.index("u"), names.index("v")]]
+
+
+def test_export_mitsuba_places_the_scan_as_the_material_does(dev_addon, cherry, tmp_path):
+    """Export Mitsuba takes each object's placement from its Woodscan material: UVs in metres at the
+    scan's real size, scaled and turned."""
+    import numpy as np
+    plane = _plane()                                       # 1 m, UVs 0..1 = metres
+    assert bpy.ops.woodscan.apply_material(scan_dir=str(cherry), variant="node_group", scale=2.0,
+                                           grain_rotation_deg=90.0, object_names=plane.name) == {"FINISHED"}
+    bpy.ops.object.light_add(type="POINT", location=(0.3, 0.3, 1.0))
+    bpy.ops.object.camera_add(location=(0.0, 0.0, 3.0))
+    bpy.context.scene.camera = bpy.context.active_object
+    scene_dir = tmp_path / "placed"
+    assert bpy.ops.woodscan.export_mitsuba(maps_dir=str(cherry), export_dir=str(scene_dir), export_what="selected",
+                                           object_names=plane.name) == {"FINISHED"}
+    uvs = _ply_uvs(scene_dir / "meshes" / f"{plane.name}.ply")
+    width_m, height_m = _real_size_m(cherry)
+    # 90 deg: U runs along -V of the mesh, V along +U; each over twice the scan's size; v flipped for Mitsuba.
+    np.testing.assert_allclose(np.ptp(uvs[:, 0]), 1.0 / (2 * width_m), rtol=1e-5)
+    np.testing.assert_allclose(np.ptp(uvs[:, 1]), 1.0 / (2 * height_m), rtol=1e-5)
+    assert 'value="repeat"' in (scene_dir / "scene.xml").read_text()
+
+
 def _batch(*args):
     env = dict(os.environ, BLENDER_USER_RESOURCES=tempfile.mkdtemp(prefix="woodscan-placement-user-"))
     try:

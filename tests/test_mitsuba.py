@@ -407,6 +407,57 @@ def test_export_meshes_quad_matches_flat_sample(maps_dir, tmp_path):
     np.testing.assert_allclose(a, b, rtol=1e-3, atol=1e-6 * b.max())
 
 
+def _placed_render(maps_dir, tmp_path, name, rotation_deg, light_azimuth_deg, box=False):
+    """A 32 mm plane, UVs in metres, wearing a 16 mm scan placed at real size (2 x 2 tiles), under a
+    directional light at 50 deg; overhead orthographic camera, one pixel per texel."""
+    half = 0.016
+    xy = np.array([[-half, -half], [half, -half], [half, half], [-half, half]])
+    plane = {"name": "plane", "positions": np.c_[xy, np.zeros(4)], "indices": np.array([[0, 1, 2], [0, 2, 3]]),
+             "uvs": xy + half, "normals": np.tile([0.0, 0.0, 1.0], (4, 1)),
+             "placement": {"metres_per_uv": 1.0, "scale": 1.0, "rotation_deg": rotation_deg, "box": box}}
+    camera_matrix = np.eye(4)
+    camera_matrix[2, 3] = 0.05
+    phi, theta = np.radians(light_azimuth_deg), np.radians(50.0)
+    light = {"type": "directional", "direction": [np.sin(theta) * np.cos(phi), np.sin(theta) * np.sin(phi),
+                                                  np.cos(theta)], "irradiance": [1.0, 1.0, 1.0]}
+    scene = wm.export_meshes(tmp_path / name, [plane], {"type": "orthographic", "matrix": camera_matrix,
+                                                        "half_size": [half, half]}, [light], maps_dir, spp=4,
+                             resolution=(32, 32), environment=0.0, texture_filter="nearest")
+    assert 'value="repeat"' in scene.read_text()
+    return wm.render_array(tmp_path / name, 4, variant=wm.use_variant().variant())
+
+
+def test_export_meshes_places_the_scan_as_the_material_does(tmp_path):
+    """The material's placement reaches the Mitsuba scene (issue 15): the scan at its real size,
+    repeated (each of the 2 x 2 tiles renders alike under a directional light); turned by the grain
+    rotation with its fiber directions (the plane and its light turned by 90 deg render the same
+    image turned); box projection of a flat plane is the UV placement of UVs in metres."""
+    maps_dir = tmp_path / "maps"
+    maps = synth.synthesize("tilted", 5, 16, 16, pixel_pitch_m=1e-3)
+    maps.extra.pop("normal", None)
+    formats.write_maps(maps, maps_dir)
+    plain = _placed_render(maps_dir, tmp_path, "plain", 0.0, 0.0)
+    assert plain.max() > 0
+    np.testing.assert_allclose(plain[:16, :16], plain[16:, 16:], rtol=1e-4, atol=1e-6 * plain.max())
+    np.testing.assert_allclose(plain[:16, 16:], plain[16:, :16], rtol=1e-4, atol=1e-6 * plain.max())
+    turned = _placed_render(maps_dir, tmp_path, "turned", 90.0, 90.0)
+    np.testing.assert_allclose(turned, np.rot90(plain, 1), rtol=2e-3, atol=1e-5 * plain.max())
+    assert np.abs(turned - plain).max() > 0.05 * plain.max()       # the scan did turn
+    boxed = _placed_render(maps_dir, tmp_path, "boxed", 0.0, 0.0, box=True)
+    np.testing.assert_allclose(boxed, plain, rtol=1e-4, atol=1e-6 * plain.max())
+
+
+def test_place_mesh_leaves_a_filling_scan_alone_and_splits_box_faces():
+    quad = {"name": "q", "positions": np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], float),
+            "indices": np.array([[0, 1, 2], [0, 2, 3]]), "uvs": np.array([[0, 0], [1, 0], [1, 1], [0, 1]], float)}
+    assert wm.place_mesh(quad, (0.1, 0.1)) is quad
+    placed = wm.place_mesh(quad, (0.5, 0.25), metres_per_uv=2.0, scale=2.0)
+    np.testing.assert_allclose(placed["uvs"], quad["uvs"] * [2.0, 4.0])
+    boxed = wm.place_mesh(quad, (1.0, 1.0), box=True)
+    assert len(boxed["positions"]) == 6 and boxed["indices"].tolist() == [[0, 1, 2], [3, 4, 5]]
+    np.testing.assert_allclose(boxed["uvs"], boxed["positions"][:, :2])
+
+
 def test_llvm_variant_loads():
     """llvm_ad_rgb loads and evaluates the plugin: the variant the chi^2 tests and renders need.
     Fails without LLVM 19 (skips with WOODSCAN_ALLOW_SKIP=1)."""

@@ -66,18 +66,18 @@ def write_ply(path, positions, indices, uvs=None, normals=None):
         out.write(face.tobytes())
 
 
-def _texture_xml(name, file, texture_filter):
+def _texture_xml(name, file, texture_filter, wrap_mode="clamp"):
     return (f'<texture type="bitmap" name="{name}">'
             f'<string name="filename" value="{file}"/>'
             f'<boolean name="raw" value="true"/>'
             f'<string name="filter_type" value="{texture_filter}"/>'
-            f'<string name="wrap_mode" value="clamp"/></texture>')
+            f'<string name="wrap_mode" value="{wrap_mode}"/></texture>')
 
 
-def _bsdf_xml(bsdf_id, map_files, ior, coat_roughness, coat_weight, texture_filter):
+def _bsdf_xml(bsdf_id, map_files, ior, coat_roughness, coat_weight, texture_filter, wrap_mode="clamp"):
     lines = [f'<bsdf type="{PLUGIN_NAME}" id="{bsdf_id}">']
     for name in formats.MAP_NAMES:
-        lines.append("    " + _texture_xml(name, map_files[name], texture_filter))
+        lines.append("    " + _texture_xml(name, map_files[name], texture_filter, wrap_mode))
     lines.append(f'    <float name="ior" value="{float(ior):.9g}"/>')
     lines.append(f'    <float name="coat_roughness" value="{float(coat_roughness):.9g}"/>')
     lines.append(f'    <float name="coat_weight" value="{float(coat_weight):.9g}"/>')
@@ -86,7 +86,7 @@ def _bsdf_xml(bsdf_id, map_files, ior, coat_roughness, coat_weight, texture_filt
         # The maps' normal map (docs/spec.md section 4: (n + 1) / 2, tangent space, OpenGL): Mitsuba's
         # normalmap takes its frame as the maps do (s = +U projected, t = n x s).
         lines = ([f'<bsdf type="normalmap" id="{bsdf_id}">',
-                  "    " + _texture_xml("normalmap", map_files["normal"], texture_filter)]
+                  "    " + _texture_xml("normalmap", map_files["normal"], texture_filter, wrap_mode)]
                  + ["    " + line.replace(f' id="{bsdf_id}"', "") for line in lines] + ["</bsdf>"])
     return "\n    ".join(lines)
 
@@ -253,6 +253,55 @@ def _light_dict(light):
     return dict(light)
 
 
+PLACEMENT_KEYS = ("metres_per_uv", "scale", "rotation_deg", "box", "derepeat")
+
+
+def place_mesh(mesh, scan_size_m, metres_per_uv=None, scale=1.0, rotation_deg=0.0, box=False, derepeat=False):
+    """``mesh`` (an :func:`export_meshes` dict, Blender's UVs) with the texture coordinates the
+    material's placement gives it (shaders.texturing, "Woodscan Mapping"), in Blender's convention:
+    metres along U and V (``uv * metres_per_uv``), or with ``box`` along the axes of the
+    object-space face normal (object coordinates; each triangle gets its own corners, as the
+    projection switches per face); turned by ``-rotation_deg``; over the scan's size
+    ``scan_size_m`` (metres) times ``scale``. Mitsuba's tangent frame follows dp/du, so the
+    fiber directions turn with the scan as the node group turns them. ``metres_per_uv`` None
+    and no box: the scan fills UV 0..1, the mesh is returned as it is. ``derepeat`` cannot be
+    exported (a bitmap repeats): the caller warns."""
+    if metres_per_uv is None and not box:
+        return mesh
+    mesh = dict(mesh)
+    positions = np.asarray(mesh["positions"], np.float64)
+    indices = np.asarray(mesh["indices"], np.int64).reshape(-1, 3)
+    if box:
+        corners = indices.reshape(-1)
+        positions = positions[corners]
+        if mesh.get("normals") is not None:
+            mesh["normals"] = np.asarray(mesh["normals"], np.float64)[corners]
+        tri = positions.reshape(-1, 3, 3)
+        normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+        mag = np.abs(normal)
+        # The node group's switch: z where |n_z| >= |n_x|, |n_y|; else x where |n_x| >= |n_y|; else y.
+        is_z = (mag[:, 2] >= mag[:, 0]) & (mag[:, 2] >= mag[:, 1])
+        is_x = ~is_z & (mag[:, 0] >= mag[:, 1])
+        is_y = ~is_z & ~is_x
+        sign = np.where(normal > 0, 1.0, -1.0)
+        t_axis = np.stack([is_z * sign[:, 2] - is_y * sign[:, 1], is_x * sign[:, 0], np.zeros(len(tri))], -1)
+        b_axis = np.stack([np.zeros(len(tri)), is_z * 1.0, 1.0 - is_z], -1)
+        m_u = np.einsum("tkc,tc->tk", tri, t_axis).reshape(-1)
+        m_v = np.einsum("tkc,tc->tk", tri, b_axis).reshape(-1)
+        indices = np.arange(len(corners)).reshape(-1, 3)
+    else:
+        if mesh.get("uvs") is None:
+            raise formats.InputError(f"mesh {mesh.get('name')!r} has no UVs to place the scan by")
+        uvs = np.asarray(mesh["uvs"], np.float64).reshape(-1, 2)
+        m_u, m_v = uvs[:, 0] * float(metres_per_uv), uvs[:, 1] * float(metres_per_uv)
+    theta = np.radians(float(rotation_deg))
+    c, s = np.cos(theta), np.sin(theta)
+    width, height = (max(float(size) * float(scale), 1e-9) for size in scan_size_m)
+    mesh.update(positions=positions, indices=indices,
+                uvs=np.stack([(c * m_u + s * m_v) / width, (c * m_v - s * m_u) / height], -1))
+    return mesh
+
+
 def export_meshes(scene_dir, meshes, camera, lights, maps_dir, spp=64, resolution=(640, 480),
                   environment=0.02, coat_roughness=model.DEFAULT_COAT_ROUGHNESS,
                   coat_weight=model.DEFAULT_COAT_WEIGHT, texture_filter="bilinear", max_depth=6,
@@ -261,7 +310,9 @@ def export_meshes(scene_dir, meshes, camera, lights, maps_dir, spp=64, resolutio
 
     meshes: list of dicts {"name": str, "positions": (n, 3), "indices": (m, 3),
     "uvs": (n, 2) (needed for the maps; Blender's convention, v up, unless flip_v is False),
-    "normals": (n, 3) optional, "matrix": (4, 4) object-to-world, optional}. The tangent
+    "normals": (n, 3) optional, "matrix": (4, 4) object-to-world, optional, "placement": the
+    material's placement, optional (:data:`PLACEMENT_KEYS`, :func:`place_mesh`: the scan at its
+    real size, repeated; without it the scan fills UV 0..1)}. The tangent
     frame is Mitsuba's: x along dp/du (+U), z the shading normal (docs/spec.md section 1).
     camera: {"type": "perspective", "matrix": camera-to-world (Blender: looks along -Z,
     +Y up), "fov_deg": horizontal/larger-axis field of view} or {"type": "orthographic",
@@ -272,10 +323,16 @@ def export_meshes(scene_dir, meshes, camera, lights, maps_dir, spp=64, resolutio
         raise ValueError("export_meshes: no meshes given")
     with formats.atomic_folder(scene_dir, [maps_dir], force) as staging:
         maps, files = _copy_maps(maps_dir, staging)
+        scan_size_m = (maps.width * maps.pixel_pitch_m, maps.height * maps.pixel_pitch_m)
         (staging / "meshes").mkdir()
         shapes = []
         used = set()
+        repeat = False
         for index, mesh in enumerate(meshes):
+            placement = mesh.get("placement")
+            if placement:
+                mesh = place_mesh(mesh, scan_size_m, **{k: placement[k] for k in PLACEMENT_KEYS if k in placement})
+                repeat = repeat or placement.get("metres_per_uv") is not None or bool(placement.get("box"))
             name = _safe_name(mesh.get("name") or f"mesh_{index:03d}", used)
             uvs = mesh.get("uvs")
             if uvs is not None and flip_v:
@@ -288,7 +345,8 @@ def export_meshes(scene_dir, meshes, camera, lights, maps_dir, spp=64, resolutio
                           f'<boolean name="face_normals" value="{"false" if mesh.get("normals") is not None else "true"}"/>'
                           '<ref id="wood"/></shape>')
         _write_scene_xml(staging / SCENE_FILE, "\n    ".join(shapes),
-                         _bsdf_xml("wood", files, maps.ior, coat_roughness, coat_weight, texture_filter),
+                         _bsdf_xml("wood", files, maps.ior, coat_roughness, coat_weight, texture_filter,
+                                   "repeat" if repeat else "clamp"),
                          _camera_xml(camera, spp, resolution),
                          _lights_xml([_light_dict(light) for light in lights], environment), max_depth)
     return Path(scene_dir) / SCENE_FILE

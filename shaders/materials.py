@@ -231,33 +231,89 @@ def _build_material(files, doc, variant, name, ior, coat_roughness, coat_weight,
     pitch = float(doc.get("pixel_pitch_m", 1e-5))
     mapping, blend = texturing.build_lookups(tree, images, texturing.map_means(files, doc, normal_file),
                                              (doc["width"] * pitch, doc["height"] * pitch), **placement)
-    if variant == "osl":
-        enable_osl()
-        shader = _script_node(tree, OSL_SHADERS["wood"])
-        inputs = {"Diffuse": "Diffuse", "Fiber Color": "FiberColor", "Fiber Direction": "FiberDirection",
-                  "Highlight Width": "HighlightWidth", "Normal": "Normal"}
-        values = {"Ior": ior, "CoatRoughness": coat_roughness, "CoatWeight": coat_weight,
-                  "FiberGain": fiber_gain, "DiffuseGain": diffuse_gain}
-    else:
-        shader = tree.nodes.new("ShaderNodeGroup")
-        shader.node_tree = build_node_group()
-        inputs = {name: name for name in ("Diffuse", "Fiber Color", "Fiber Direction", "Highlight Width", "Normal")}
-        values = {"IOR": ior, "Coat Roughness": coat_roughness, "Coat Weight": coat_weight,
-                  "Fiber Gain": fiber_gain, "Diffuse Gain": diffuse_gain}
-    shader.location = (100, 0)
-    for blend_socket, shader_socket in inputs.items():
-        tree.links.new(blend.outputs[blend_socket], shader.inputs[shader_socket])
-    tree.links.new(mapping.outputs["Tangent"], shader.inputs["Tangent"])
-    for socket, value in values.items():
-        shader.inputs[socket].default_value = value
-    tree.links.new(shader.outputs[0], output.inputs["Surface"])
+    # One BSDF; with de-repetition one per lookup, each with its own fiber direction and the blended
+    # rest, mixed by the lookups' weights: a mixture of fiber lobes, as a pixel over two fiber
+    # directions reflects. (The principal axis of two opposite fiber dips is a flat axis whose
+    # highlight neither patch has: a bright network along the patch borders.) Diffuse and coat are
+    # alike in the three, so their mixture is the one BSDF's; with weights (1, 0, 0) Cycles skips
+    # the other two (a Mix Shader at 0 or 1 evaluates one side).
+    taps = texturing.TAPS if placement["derepeat"] else texturing.TAPS[:1]
+    shaders = []
+    for index, tap in enumerate(taps):
+        if variant == "osl":
+            enable_osl()
+            shader = _script_node(tree, OSL_SHADERS["wood"])
+            inputs = {"Diffuse": "Diffuse", "Fiber Color": "FiberColor", "Fiber Direction": "FiberDirection",
+                      "Highlight Width": "HighlightWidth", "Normal": "Normal"}
+            values = {"Ior": ior, "CoatRoughness": coat_roughness, "CoatWeight": coat_weight,
+                      "FiberGain": fiber_gain, "DiffuseGain": diffuse_gain}
+        else:
+            shader = tree.nodes.new("ShaderNodeGroup")
+            shader.node_tree = build_node_group()
+            inputs = {name: name for name in ("Diffuse", "Fiber Color", "Fiber Direction", "Highlight Width",
+                                              "Normal")}
+            values = {"IOR": ior, "Coat Roughness": coat_roughness, "Coat Weight": coat_weight,
+                      "Fiber Gain": fiber_gain, "Diffuse Gain": diffuse_gain}
+        shader.location = (100, -500 * index)
+        shader.label = f"Woodscan Wood {tap}" if len(taps) > 1 else ""
+        for blend_socket, shader_socket in inputs.items():
+            tree.links.new(blend.outputs[blend_socket], shader.inputs[shader_socket])
+        if len(taps) > 1:
+            direction = next(node for node in tree.nodes if node.bl_idname == "ShaderNodeTexImage"
+                             and node.label == f"fiber_direction {tap}")
+            tree.links.new(direction.outputs["Color"], shader.inputs[inputs["Fiber Direction"]])
+        tree.links.new(mapping.outputs["Tangent"], shader.inputs["Tangent"])
+        for socket, value in values.items():
+            shader.inputs[socket].default_value = value
+        shaders.append(shader)
+    _mix_by_weights(tree, mapping, shaders, output.inputs["Surface"], 0)
     if variant == "node_group":
         output.target = "CYCLES"
         eevee_output = tree.nodes.new("ShaderNodeOutputMaterial")
         eevee_output.target = "EEVEE"
         eevee_output.location = (400, -200)
-        tree.links.new(shader.outputs["EEVEE BSDF"], eevee_output.inputs["Surface"])
+        _mix_by_weights(tree, mapping, shaders, eevee_output.inputs["Surface"], "EEVEE BSDF")
     return material
+
+
+def wood_bsdf_nodes(tree):
+    """The artist BSDF nodes of a material's tree (OSL script or "Woodscan Wood BSDF" group): one, or
+    one per lookup with de-repetition."""
+    return [node for node in tree.nodes
+            if (node.bl_idname == "ShaderNodeScript" and "FiberDirection" in node.inputs)
+            or (node.bl_idname == "ShaderNodeGroup" and node.node_tree is not None
+                and node.node_tree.name == NODE_GROUP_NAME)]
+
+
+def _mix_by_weights(tree, mapping, shaders, target, output):
+    """``target`` <- the shaders' output ``output`` mixed by the Mapping node's lookup weights
+    (normalised: A and B by w_B / (w_A + w_B), that and C by w_C); one shader: linked as it is."""
+    if len(shaders) == 1:
+        tree.links.new(shaders[0].outputs[output], target)
+        return
+    pair = tree.nodes.new("ShaderNodeMixShader")
+    pair.location = (300, -250)
+    total = tree.nodes.new("ShaderNodeMath")
+    total.operation = "ADD"
+    tree.links.new(mapping.outputs["Weight A"], total.inputs[0])
+    tree.links.new(mapping.outputs["Weight B"], total.inputs[1])
+    share = tree.nodes.new("ShaderNodeMath")
+    share.operation = "DIVIDE"
+    tree.links.new(mapping.outputs["Weight B"], share.inputs[0])
+    tree.links.new(total.outputs[0], share.inputs[1])
+    guarded = tree.nodes.new("ShaderNodeMath")          # A and B both 0 (C alone): any share will do
+    guarded.operation = "MINIMUM"
+    guarded.inputs[1].default_value = 1.0
+    tree.links.new(share.outputs[0], guarded.inputs[0])
+    tree.links.new(guarded.outputs[0], pair.inputs["Fac"])
+    tree.links.new(shaders[0].outputs[output], pair.inputs[1])
+    tree.links.new(shaders[1].outputs[output], pair.inputs[2])
+    last = tree.nodes.new("ShaderNodeMixShader")
+    last.location = (350, -100)
+    tree.links.new(mapping.outputs["Weight C"], last.inputs["Fac"])
+    tree.links.new(pair.outputs[0], last.inputs[1])
+    tree.links.new(shaders[2].outputs[output], last.inputs[2])
+    tree.links.new(last.outputs[0], target)
 
 
 def set_probe_relief(material, normal_map, shadows, pixel_pitch_m):

@@ -97,13 +97,25 @@ def test_second_apply_updates_the_placement_in_place(dev_addon, cherry):
     material = plane.data.materials[0]
     pointer = material.as_pointer()
     assert bpy.ops.woodscan.apply_material(scan_dir=str(cherry), variant="node_group", scale=2.5,
-                                           grain_rotation_deg=90.0, derepeat=True,
-                                           object_names=plane.name) == {"FINISHED"}
+                                           grain_rotation_deg=90.0, object_names=plane.name) == {"FINISHED"}
     assert plane.data.materials[0].as_pointer() == pointer          # the same material, not a new one
     assert [m.name for m in bpy.data.materials if "woodscan_maps_dir" in m] == ["Woodscan cherry"]
     mapping = _mapping(material)
     assert mapping["Scale"] == pytest.approx(2.5) and mapping["Grain Rotation"] == pytest.approx(90.0)
-    assert mapping["De-repetition"] == 1.0
+    # De-repetition mixes one BSDF per lookup: turning it on rebuilds the material under its name.
+    assert bpy.ops.woodscan.apply_material(scan_dir=str(cherry), variant="node_group", scale=2.5,
+                                           grain_rotation_deg=90.0, derepeat=True,
+                                           object_names=plane.name) == {"FINISHED"}
+    material = plane.data.materials[0]
+    assert [m.name for m in bpy.data.materials if "woodscan_maps_dir" in m] == ["Woodscan cherry"]
+    assert material.name == "Woodscan cherry" and _mapping(material)["De-repetition"] == 1.0
+    assert _mapping(material)["Scale"] == pytest.approx(2.5)
+    assert sum(node.bl_idname == "ShaderNodeGroup" and node.node_tree.name == "Woodscan Wood BSDF"
+               for node in material.node_tree.nodes) == 3
+    assert bpy.ops.woodscan.apply_material(scan_dir=str(cherry), variant="node_group", derepeat=False,
+                                           object_names=plane.name) == {"FINISHED"}
+    material = plane.data.materials[0]
+    pointer = material.as_pointer()
     # Back to the old mapping (one scan over UV 0..1), still in place: no real size, edges clamped.
     assert bpy.ops.woodscan.apply_material(scan_dir=str(cherry), variant="node_group", placement="uv_fill",
                                            object_names=plane.name) == {"FINISHED"}

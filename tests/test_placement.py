@@ -22,7 +22,7 @@ import bpy  # noqa: E402
 from fitter import formats  # noqa: E402
 from fitter.sim import synth  # noqa: E402
 from lab import blender_scene as wscene  # noqa: E402
-from shaders import materials  # noqa: E402
+from shaders import materials, texturing  # noqa: E402
 
 N = 16          # scan pixels (square)
 PITCH = 1e-3    # 1 mm: the scan is 16 mm across
@@ -176,6 +176,46 @@ def test_grain_rotation_turns_the_fiber_frame(tmp_path, variant):
     turned, unturned = values[1] / values[0], values[2] / values[0]
     assert abs(turned - 1.0) < 0.02, f"turned grain under the turned light: {turned:.3f} of the original"
     assert unturned < 0.5, "the scene cannot tell the fiber's azimuth (the test would prove nothing)"
+
+
+def _interlocked_maps(folder):
+    """A scan of fibers along x that dip +30 and -30 degrees in bands (interlocked grain, as the
+    mahogany preset's ribbon), crossing the surface plane in narrow steps; the rest uniform."""
+    j = np.arange(N)
+    elevation = np.radians(30.0) * np.tanh(2.0 * np.sin(2 * np.pi * j / N))
+    direction = np.stack([np.cos(elevation), 0 * elevation, np.sin(elevation)], -1)
+    maps = formats.WoodMaps(diffuse=np.full((N, N, 3), 0.2, np.float32),
+                            fiber_color=np.full((N, N, 3), 0.3, np.float32),
+                            fiber_direction=np.broadcast_to(direction[None], (N, N, 3)).astype(np.float32),
+                            highlight_width=np.full((N, N), 0.1, np.float32), pixel_pitch_m=PITCH)
+    formats.write_maps(maps, folder)
+    return folder
+
+
+@pytest.mark.parametrize("variant", VARIANTS)
+def test_derepetition_draws_no_highlight_that_neither_patch_has(tmp_path, variant):
+    """Where de-repetition's patches meet, fibers dipping either way must not become a flat axis
+    whose highlight the scan hardly has (a bright network along the patch borders, seen on the
+    demo's mahogany). Lit across the fibers at 60 degrees, seen from above, only fibers in the
+    surface plane shine: de-repetition keeps the plain repeat's mean and its share of bright pixels
+    (the lobes of the patches are mixed, not their axes)."""
+    folder = _interlocked_maps(tmp_path / "interlocked")
+    light = (0.0, math.sin(math.radians(60)), math.cos(math.radians(60)))
+    images = {}
+    for derepeat in (False, True):
+        bpy_support.clean_file()
+        material = materials.make_material(folder, variant, metres_per_uv=1.0, derepeat=derepeat, coat_weight=0.0)
+        texturing.mapping_node(material.node_tree).inputs["Patch Size"].default_value = 0.25
+        # Two scans, four pixels per texel: the scan's own bright lines are resolved at any offset.
+        images[derepeat] = _render(material, 2 * N * PITCH, 128, light=light).mean(-1)
+    plain, mixed = images[False], images[True]
+    bright = 0.5 * plain.max()
+    shares = {k: float(np.mean(v > bright)) for k, v in images.items()}
+    means = {k: float(v.mean()) for k, v in images.items()}
+    assert 0.0 < shares[False] < 0.3, shares             # the scan's own flat fibers: narrow bright lines
+    # The axes' structure tensor instead: the mean 14% up and bright pixels 20% more (a network).
+    assert shares[True] < 1.1 * shares[False], shares
+    assert abs(means[True] / means[False] - 1.0) < 0.05, means
 
 
 @pytest.mark.parametrize("variant", VARIANTS)

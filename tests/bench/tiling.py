@@ -12,7 +12,9 @@ triangle grid, variance-preserving blend: shaders/texturing.py). Figures of the 
 - ``seam_step_ratio``: the mean step between neighbouring pixels across the tile boundaries over
   the mean step elsewhere (1: no seam; the scan's own edges decide it, ``fitter tile`` makes them
   seamless);
-- ``mean``, ``std``: of the luminance (de-repetition must keep them).
+- ``mean``, ``std``: of the luminance (de-repetition must keep them);
+- ``p999``: its 99.9th percentile (highlights that neither patch has, drawn where patches meet,
+  raise it: ``bright_tail_ratio`` is de-repetition's over the plain repeat's).
 
 Run:  .venv/bin/python tests/bench/tiling.py [--tiles 8] [--px-per-tile 32] [--picture out/bench/tiling.png]
 Last line of output: one JSON object.
@@ -81,7 +83,8 @@ def figures(image, period):
     return {"autocorr_at_period": round(float((auto[0, period] + auto[period, 0]) / 2), 4),
             "autocorr_at_half_period": round(float((auto[0, half] + auto[half, 0]) / 2), 4),
             "seam_step_ratio": round(float(seam / inside), 3),
-            "mean": round(float(image.mean()), 5), "std": round(float(image.std()), 5)}
+            "mean": round(float(image.mean()), 5), "std": round(float(image.std()), 5),
+            "p999": round(float(np.quantile(image, 0.999)), 5)}
 
 
 def save_picture(plain, derep, path):
@@ -113,6 +116,7 @@ def main(argv=None):
             images[name] = render_plane(maps_dir, args.tiles, args.px_per_tile, derepeat, args.variant, Path(tmp))
             out[name] = {**figures(images[name], args.px_per_tile), "seconds": round(time.time() - t0, 1)}
             print(name, out[name])
+    out["bright_tail_ratio"] = round(out["derepeat"]["p999"] / max(out["repeat"]["p999"], 1e-12), 3)
     if args.picture:
         save_picture(images["repeat"], images["derepeat"], Path(args.picture))
         print(f"picture: {args.picture}")

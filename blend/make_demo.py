@@ -1,6 +1,6 @@
 """Build the Woodscan demo .blend and render it, beside what Principled makes of the same scan.
 
-    .venv/bin/python blend/make_demo.py [--out out/demo] [--size 160] [--pitch-mm 0.6] [--samples 12] [--derepeat]
+    .venv/bin/python blend/make_demo.py [--out out/demo] [--size 160] [--pitch-mm 0.6] [--samples 12] [--no-derepeat]
     blender -b --factory-startup --python-exit-code 1 --python blend/make_demo.py -- [options]
 
 Runs the add-on's own operators: a synthetic quarter-sawn mahogany sample (160 x 160 at 0.6 mm: 9.6 cm), the
@@ -15,7 +15,7 @@ map as base colour, anisotropic specular, clear coat), and writes both side by s
 
 UVs are in metres (1 UV unit = 1 m, a box unwrap), the grain along the top's length and up the legs;
 Apply Material's placement "UV in metres" (Metres per UV 1) puts the scan on them at its real size
-(``width * pixel_pitch_m``), repeated (``--derepeat``: with de-repetition).
+(``width * pixel_pitch_m``), repeated with de-repetition (``--no-derepeat``: a plain repeat).
 The console shows one line per step and the capture's progress,
 not Blender's "Saved:" line per frame.
 """
@@ -211,8 +211,9 @@ def main(argv=None):
     parser.add_argument("--leds", type=int, default=100)
     parser.add_argument("--samples", type=int, default=12, help="Cycles samples of the renders (denoised)")
     parser.add_argument("--resolution", type=int, nargs=2, default=(960, 540))
-    parser.add_argument("--derepeat", action="store_true",
-                        help="de-repetition (random-offset patches, blended) instead of a plain repeat")
+    parser.add_argument("--derepeat", action=argparse.BooleanOptionalAction, default=True,
+                        help="de-repetition (random-offset patches, their lobes mixed; the default) or, with "
+                             "--no-derepeat, a plain repeat")
     args = parser.parse_args(argv)
 
     batch._prepare_bpy_module()

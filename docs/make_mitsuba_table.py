@@ -73,7 +73,8 @@ def main(argv=None):
     picture = np.concatenate([tiles[0], gap, tiles[1]], axis=1)
     Path(args.png).parent.mkdir(parents=True, exist_ok=True)
     formats.write_image(Path(args.png), np.round(picture * 255).astype(np.uint8))
-    print(f"make_mitsuba_table: wrote {args.png} (left: placed as the material places it; right: one scan over UV 0..1)")
+    print(f"make_mitsuba_table: wrote {args.png} (left: placed as the material places it; "
+          "right: one scan over UV 0..1)")
 
 
 if __name__ == "__main__":

@@ -301,11 +301,7 @@ def _mix_by_weights(tree, mapping, shaders, target, output):
     share.operation = "DIVIDE"
     tree.links.new(mapping.outputs["Weight B"], share.inputs[0])
     tree.links.new(total.outputs[0], share.inputs[1])
-    guarded = tree.nodes.new("ShaderNodeMath")          # A and B both 0 (C alone): any share will do
-    guarded.operation = "MINIMUM"
-    guarded.inputs[1].default_value = 1.0
-    tree.links.new(share.outputs[0], guarded.inputs[0])
-    tree.links.new(guarded.outputs[0], pair.inputs["Fac"])
+    tree.links.new(share.outputs[0], pair.inputs["Fac"])      # A and B both 0 (C alone): Math's divide gives 0
     tree.links.new(shaders[0].outputs[output], pair.inputs[1])
     tree.links.new(shaders[1].outputs[output], pair.inputs[2])
     last = tree.nodes.new("ShaderNodeMixShader")

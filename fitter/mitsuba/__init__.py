@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from .plugin import PLUGIN_NAME, register
 from .scene import (
-    MAPS_SUBDIR, PLACEMENT_KEYS, SCENE_FILE, default_light, export_meshes, export_scene, place_mesh, load_scene, render_array, render_scene,
-    write_ply,
+    MAPS_SUBDIR, PLACEMENT_KEYS, SCENE_FILE, default_light, export_meshes, export_scene, load_scene, place_mesh,
+    render_array, render_scene, write_ply,
 )
 from .variants import LLVM_CANDIDATES, configure_llvm, find_libllvm, llvm_usable, use_variant

@@ -191,7 +191,8 @@ def area_points(light_obj, grid=AREA_GRID):
 
 # --------------------------------------------------------------------------- renders
 
-def render_object(maps_dir, shape, variant, resolution, coat_weight, area_samples, work, gains=(1.0, 1.0)):
+def render_object(maps_dir, shape, variant, resolution, coat_weight, area_samples, work, gains=(1.0, 1.0),
+                  settings=None):
     """{light name: (H, W) luminance} for one object and one variant (area lights only without coat);
     gains: (diffuse, fiber), to look at the terms apart."""
     bpy_support.clean_file()
@@ -205,6 +206,11 @@ def render_object(maps_dir, shape, variant, resolution, coat_weight, area_sample
     else:
         material = materials.make_material(maps_dir, variant, coat_weight=coat_weight, normal_map=False, diffuse_gain=gains[0],
                                            fiber_gain=gains[1])
+        for node in material.node_tree.nodes:  # --set: the OSL artist BSDF's own inputs
+            if node.bl_idname == "ShaderNodeScript":
+                for key, value in (settings or {}).items():
+                    socket = node.inputs[key]
+                    socket.default_value = int(value) if socket.type == "INT" else value
     _, size = make_object(shape, material)
     camera(size)
     out = {}
@@ -255,7 +261,7 @@ def compare(probe, render):
 
 
 def run(maps_dir, resolution=64, area_samples=64, shapes=SHAPES, coat_weights=(1.0, 0.0), variants=ARTIST,
-        work=None, log=print, gains=(1.0, 1.0)):
+        work=None, log=print, gains=(1.0, 1.0), settings=None):
     """Per variant: the worst figures over objects and coat settings, and the per-object detail."""
     results = {v: {} for v in variants}
     images = {}
@@ -265,7 +271,8 @@ def run(maps_dir, resolution=64, area_samples=64, shapes=SHAPES, coat_weights=(1
             images[(coat, shape, "probe")] = probe
             for variant in variants:
                 t0 = time.time()
-                rendered = render_object(maps_dir, shape, variant, resolution, coat, area_samples, work, gains)
+                rendered = render_object(maps_dir, shape, variant, resolution, coat, area_samples, work, gains,
+                                         settings)
                 images[(coat, shape, variant)] = rendered
                 found = compare(probe, rendered)
                 found["seconds"] = round(time.time() - t0, 1)
@@ -313,6 +320,8 @@ def main(argv=None):
     parser.add_argument("--coat-weights", default="1,0", help="coat weights to render with (the worst counts)")
     parser.add_argument("--terms", default="all", choices=("all", "diffuse", "fiber"),
                         help="render only the diffuse or the fiber term (with --coat-weights 0: the terms apart)")
+    parser.add_argument("--set", action="append", default=[], metavar="INPUT=VALUE",
+                        help="an input of the OSL artist BSDF's script node (osl variant), e.g. FiberLobe=1")
     parser.add_argument("--picture", default=str(REPO / "out" / "bench" / "material_objects.png"))
     args = parser.parse_args(argv)
     started = time.time()
@@ -324,7 +333,8 @@ def main(argv=None):
         summary, images = run(maps_dir, args.resolution, args.area_samples, args.shapes.split(","),
                               [float(c) for c in args.coat_weights.split(",")], args.variants.split(","),
                               work=Path(tmp), gains={"all": (1.0, 1.0), "diffuse": (1.0, 0.0),
-                                                     "fiber": (0.0, 1.0)}[args.terms])
+                                                     "fiber": (0.0, 1.0)}[args.terms],
+                              settings={k: float(v) for k, v in (item.split("=", 1) for item in args.set)})
     if args.picture and set(args.shapes.split(",")) == set(SHAPES):
         save_picture(images, Path(args.picture))
         print(f"picture: {args.picture}")

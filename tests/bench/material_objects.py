@@ -209,7 +209,9 @@ def render_object(maps_dir, shape, variant, resolution, coat_weight, area_sample
         for node in material.node_tree.nodes:  # --set: the OSL artist BSDF's own inputs
             if node.bl_idname == "ShaderNodeScript":
                 for key, value in (settings or {}).items():
-                    socket = node.inputs[key]
+                    socket = node.inputs.get(key)
+                    if socket is None:
+                        raise SystemExit(f"--set {key}: the OSL artist BSDF has no input {key!r}")
                     socket.default_value = int(value) if socket.type == "INT" else value
     _, size = make_object(shape, material)
     camera(size)
@@ -321,9 +323,11 @@ def main(argv=None):
     parser.add_argument("--terms", default="all", choices=("all", "diffuse", "fiber"),
                         help="render only the diffuse or the fiber term (with --coat-weights 0: the terms apart)")
     parser.add_argument("--set", action="append", default=[], metavar="INPUT=VALUE",
-                        help="an input of the OSL artist BSDF's script node (osl variant), e.g. FiberLobe=1")
+                        help="an input of the OSL artist BSDF's script node (osl variant), e.g. FiberLobe=0 (the single lobe)")
     parser.add_argument("--picture", default=str(REPO / "out" / "bench" / "material_objects.png"))
     args = parser.parse_args(argv)
+    if any("=" not in item for item in args.set):
+        parser.error("--set takes INPUT=VALUE, e.g. FiberLobe=0")
     started = time.time()
     with tempfile.TemporaryDirectory(prefix="woodscan-objects-") as tmp:
         maps_dir = Path(tmp) / "maps"

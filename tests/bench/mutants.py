@@ -126,12 +126,16 @@ MUTANTS = [
     Mutant("mask of any type", FO, """        mask = _file_name(mask, path, "'mask'")\n""", "        pass\n",
            (f"{IN}::test_mask_that_is_not_a_file_name",), "a mask that is not a string accepted"),
     # --- the artist BSDF
-    # The fiber weight x3 mutations of issue 14 no longer change a render: since issue 15's bound, the
-    # lobe at the rig's highlights is the bound itself (docs/mutants.md); the bound is mutated instead.
-    Mutant("OSL lobe unbounded", OSL,
-           "        w_f = min(w_f, t_o * min(fiber_peak(psi_o, fiber_u, eta, beta), allowed) / eval_peak);",
-           "        w_f = w_f;", ("tests/test_material_objects.py::test_bounded_at_grazing",),
-           "the OSL fiber lobe unbounded at grazing (fireflies at silhouettes)"),
+    # The OSL's fiber term is lobes along the highlight band (docs/shaders.md): their weights x3, their
+    # width across the band x3. (Its single lobe, FiberLobe 0, with the grazing bound, is no longer the
+    # default; the node group still has it, mutated below.)
+    Mutant("OSL band weights x3", OSL,
+           "                fiber += (FiberGain * wts[j] * fiber_color)",
+           "                fiber += (3.0 * FiberGain * wts[j] * fiber_color)",
+           (f"{SW}::test_fiber_highlight_matches_the_model[osl]",), "the OSL's band lobes 3x too strong"),
+    Mutant("OSL band lobes 3x wide", OSL, "            axs[j] = a_x;", "            axs[j] = min(3.0 * a_x, BandMaxAlpha);",
+           ("tests/test_material_objects.py::test_osl_fiber_lobes_follow_the_model_under_any_light",),
+           "the OSL's band lobes 3x wider across the band than the model's fall-off"),
     Mutant("node-group lobe unbounded", NG,
            "    weight = weight.min(t_o_s * _fiber_peak(psi_o, u_zs, eta_s, beta_s).min(allowed) / peak_eval)",
            "    weight = weight", ("tests/test_material_objects.py::test_bounded_at_grazing",),

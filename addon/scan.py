@@ -180,11 +180,11 @@ def scan_material(maps_dir, variant, values, relative_paths, pack):
     Returns (material, reused)."""
     name = material_name(maps_dir)
     old = find_scan_material(maps_dir)
-    # Reused where only inputs change: the same variant, a Mapping node, and one BSDF node (three
-    # with de-repetition: turning it on or off rebuilds the material).
+    # Reused where only inputs change: the same variant, a Mapping node, and built with de-repetition
+    # or without as asked (turning it on or off rebuilds the material).
     if old is not None and old.get("woodscan_variant") == variant \
             and shader_materials().texturing.mapping_node(old.node_tree) is not None \
-            and len(shader_materials().wood_bsdf_nodes(old.node_tree)) == (3 if values.get("derepeat") else 1):
+            and shader_materials().built_with_derepeat(old) == bool(values.get("derepeat")):
         _, doc = shader_materials().map_files(maps_dir, validate=True)   # the same checks as a new material
         if values.get("ior") is None:
             values = {**values, "ior": float(doc.get("ior", 1.55))}

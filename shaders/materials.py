@@ -210,6 +210,7 @@ def _build_material(files, doc, variant, name, ior, coat_roughness, coat_weight,
     output.location = (400, 0)
     material["woodscan_maps_dir"] = str(files["diffuse"].parent)
     material["woodscan_variant"] = variant
+    material["woodscan_derepeat"] = bool(placement.get("derepeat"))
 
     if variant == "probe":
         enable_osl()
@@ -231,13 +232,16 @@ def _build_material(files, doc, variant, name, ior, coat_roughness, coat_weight,
     pitch = float(doc.get("pixel_pitch_m", 1e-5))
     mapping, blend = texturing.build_lookups(tree, images, texturing.map_means(files, doc, normal_file),
                                              (doc["width"] * pitch, doc["height"] * pitch), **placement)
-    # One BSDF; with de-repetition one per lookup, each with its own fiber direction and the blended
-    # rest, mixed by the lookups' weights: a mixture of fiber lobes, as a pixel over two fiber
-    # directions reflects. (The principal axis of two opposite fiber dips is a flat axis whose
-    # highlight neither patch has: a bright network along the patch borders.) Diffuse and coat are
-    # alike in the three, so their mixture is the one BSDF's; with weights (1, 0, 0) Cycles skips
-    # the other two (a Mix Shader at 0 or 1 evaluates one side).
-    taps = texturing.TAPS if placement["derepeat"] else texturing.TAPS[:1]
+    # With de-repetition the fiber term is a mixture of fiber lobes, lookup k's with weight w_k, as a
+    # pixel over two fiber directions reflects. (The principal axis of two opposite fiber dips is a
+    # flat axis whose highlight neither patch has: a bright network along the patch borders.) The OSL:
+    # one BSDF per lookup, each with its own fiber direction and the blended rest, mixed by the
+    # weights; diffuse and coat are alike in the three, so their mixture is the one BSDF's; with
+    # weights (1, 0, 0) Cycles skips the other two (a Mix Shader at 0 or 1 evaluates one side). The
+    # node group, whose fiber band nearly fills Cycles' SVM stack (docs/shaders.md), stays one BSDF:
+    # it takes lookup k's fiber direction with probability w_k per shading sample, and the samples
+    # average to the same mixture.
+    taps = texturing.TAPS if placement["derepeat"] and variant == "osl" else texturing.TAPS[:1]
     shaders = []
     for index, tap in enumerate(taps):
         if variant == "osl":
@@ -262,6 +266,8 @@ def _build_material(files, doc, variant, name, ior, coat_roughness, coat_weight,
             direction = next(node for node in tree.nodes if node.bl_idname == "ShaderNodeTexImage"
                              and node.label == f"fiber_direction {tap}")
             tree.links.new(direction.outputs["Color"], shader.inputs[inputs["Fiber Direction"]])
+        if variant == "node_group" and placement["derepeat"]:
+            tree.links.new(_random_lookup_direction(tree, mapping), shader.inputs["Fiber Direction"])
         tree.links.new(mapping.outputs["Tangent"], shader.inputs["Tangent"])
         for socket, value in values.items():
             shader.inputs[socket].default_value = value
@@ -274,6 +280,46 @@ def _build_material(files, doc, variant, name, ior, coat_roughness, coat_weight,
         eevee_output.location = (400, -200)
         _mix_by_weights(tree, mapping, shaders, eevee_output.inputs["Surface"], "EEVEE BSDF")
     return material
+
+
+def _random_lookup_direction(tree, mapping):
+    """The fiber direction of lookup A, B or C with probability w_A, w_B, w_C: a white noise of the
+    shading position (a new value for every sample, as the position is) against the weights' running
+    sums."""
+    def node(kind, x, y, **props):
+        made = tree.nodes.new(kind)
+        made.location = (x, y)
+        for key, value in props.items():
+            setattr(made, key, value)
+        return made
+
+    position = node("ShaderNodeNewGeometry", -350, -700)
+    noise = node("ShaderNodeTexWhiteNoise", -200, -700, noise_dimensions="3D")
+    tree.links.new(position.outputs["Position"], noise.inputs["Vector"])
+    bound = node("ShaderNodeMath", -200, -850, operation="ADD")
+    tree.links.new(mapping.outputs["Weight A"], bound.inputs[0])
+    tree.links.new(mapping.outputs["Weight B"], bound.inputs[1])
+    chosen = None
+    for index, (tap, limit) in enumerate((("C", None), ("B", bound.outputs[0]), ("A", mapping.outputs["Weight A"]))):
+        texture = next(n for n in tree.nodes if n.bl_idname == "ShaderNodeTexImage" and n.label == f"fiber_direction {tap}")
+        if chosen is None:
+            chosen = texture.outputs["Color"]
+            continue
+        below = node("ShaderNodeMath", -50, -700 - 120 * index, operation="LESS_THAN")
+        tree.links.new(noise.outputs["Value"], below.inputs[0])
+        tree.links.new(limit, below.inputs[1])
+        mix = node("ShaderNodeMix", 100, -700 - 120 * index, data_type="VECTOR")
+        sockets = {socket.identifier: socket for socket in list(mix.inputs) + list(mix.outputs)}
+        tree.links.new(below.outputs[0], sockets["Factor_Float"])
+        tree.links.new(chosen, sockets["A_Vector"])
+        tree.links.new(texture.outputs["Color"], sockets["B_Vector"])
+        chosen = sockets["Result_Vector"]
+    return chosen
+
+
+def built_with_derepeat(material):
+    """Whether ``material`` was made with de-repetition (files from before the flag: three BSDF nodes)."""
+    return bool(material.get("woodscan_derepeat", len(wood_bsdf_nodes(material.node_tree)) == 3))
 
 
 def wood_bsdf_nodes(tree):

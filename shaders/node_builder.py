@@ -117,3 +117,84 @@ def new_socket(group, name, in_out, socket_type, default=None, min_value=None, m
     if max_value is not None:
         socket.max_value = max_value
     return socket
+
+
+class Vec:
+    """A vector node socket (or a 3-tuple) with Python operators: Vector Math nodes."""
+
+    def __init__(self, b, value):
+        self.b = b
+        self.v = value.v if isinstance(value, Vec) else value
+        self._xyz = None
+
+    @staticmethod
+    def _raw(value):
+        return value.v if isinstance(value, (Vec, Scalar)) else value
+
+    def __add__(self, o): return Vec(self.b, self.b.vmath("ADD", self.v, self._raw(o)))
+    def __sub__(self, o): return Vec(self.b, self.b.vmath("SUBTRACT", self.v, self._raw(o)))
+    def __mul__(self, s): return Vec(self.b, self.b.scale(self.v, self._raw(s)))
+    __rmul__ = __mul__
+    def __neg__(self): return self * -1.0
+    def dot(self, o): return Scalar(self.b, self.b.dot(self.v, self._raw(o)))
+    def cross(self, o): return Vec(self.b, self.b.vmath("CROSS_PRODUCT", self.v, self._raw(o)))
+    def normalize(self): return Vec(self.b, self.b.vmath("NORMALIZE", self.v))
+    def length(self): return Scalar(self.b, self.b.vmath("LENGTH", self.v, output=1))
+
+    def xyz(self):
+        """The components as Scalars (one Separate XYZ node, shared)."""
+        if self._xyz is None:
+            self._xyz = tuple(Scalar(self.b, c) for c in self.b.separate(self.v))
+        return self._xyz
+
+    @classmethod
+    def of(cls, b, x, y, z):
+        return cls(b, b.combine(*(Vec._raw(c) for c in (x, y, z))))
+
+    def where(self, flag, other):
+        """flag (a 0 or 1 Scalar) ? self : other."""
+        return self * flag + Vec(self.b, other) * (1.0 - flag)
+
+
+def versioned_group(name, version):
+    """(the shader node group ``name``, True) where its "woodscan_version" is ``version``; otherwise
+    (that group, made if missing, emptied and stamped with ``version``, False)."""
+    group = bpy.data.node_groups.get(name)
+    if group is not None and group.get("woodscan_version") == version:
+        return group, True
+    if group is None:
+        group = bpy.data.node_groups.new(name, "ShaderNodeTree")
+    group.nodes.clear()
+    group.interface.clear()
+    group["woodscan_version"] = version
+    return group, False
+
+
+def subgroup(name, version, inputs, outputs, body):
+    """The node group ``name`` (rebuilt when its "woodscan_version" is not ``version``), for a piece of
+    arithmetic used many times (node trees of thousands of nodes take minutes to build: Blender's node
+    creation grows faster than linearly). inputs, outputs: [(name, "NodeSocketFloat" | "NodeSocketVector")];
+    body(builder, {input name: Scalar | Vec}) returns {output name: Scalar | Vec}."""
+    group, current = versioned_group(name, version)
+    if current:
+        return group
+    for in_out, sockets in (("INPUT", inputs), ("OUTPUT", outputs)):
+        for socket_name, socket_type in sockets:
+            group.interface.new_socket(socket_name, in_out=in_out, socket_type=socket_type)
+    b = NodeBuilder(group)
+    group_in = b.node("NodeGroupInput")
+    group_out = b.node("NodeGroupOutput")
+    values = {n: (Vec if t == "NodeSocketVector" else Scalar)(b, group_in.outputs[n]) for n, t in inputs}
+    results = body(b, values)
+    for socket_name, _ in outputs:
+        b.link(Vec._raw(results[socket_name]), group_out.inputs[socket_name])
+    return group
+
+
+def call(b, group, **values):
+    """A Group node of ``group`` in ``b``'s tree, its inputs linked to ``values``: {output name: Scalar | Vec}."""
+    node = b.node("ShaderNodeGroup")
+    node.node_tree = group
+    for socket_name, value in values.items():
+        b.link(Vec._raw(value), node.inputs[socket_name])
+    return {s.name: (Vec if s.type == "VECTOR" else Scalar)(b, s) for s in node.outputs}

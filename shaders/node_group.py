@@ -1,8 +1,9 @@
 """The node group "Woodscan Wood BSDF": the artist wood BSDF of ``osl/woodscan_wood.osl``
 from stock nodes, for Cycles and EEVEE (design: docs/shaders.md).
 
-The fiber lobe is the OSL's, transcribed with :mod:`shaders.node_builder`;
-the comments of the OSL explain each step.
+The fiber term is the OSL's lobes along the highlight band (``FiberLobe 1``), transcribed with
+:mod:`shaders.node_builder` and made to fit Cycles' SVM stack (:func:`_band_lobes`); the comments
+of the OSL explain each step.
 """
 from __future__ import annotations
 
@@ -10,19 +11,21 @@ import math
 
 import bpy
 
-from .node_builder import NodeBuilder, Scalar, new_socket as _new_socket
+from .node_builder import NodeBuilder, Scalar, Vec, call, new_socket as _new_socket, subgroup, versioned_group
 
 NODE_GROUP_NAME = "Woodscan Wood BSDF"
-# Largest tilt (radians) of the fiber lobe's normal N' (the OSL's MaxTilt).
-MAX_TILT = 0.6
 # Angles (degrees from the normal) of the Toon BSDF segments that make the Cycles diffuse.
 TOON_NODES = (0, 20, 40, 55, 65, 75, 82, 90)
-VERSION = 9
-# cos(view) range over which the fiber lobe's 4x allowance over the model at Q fades in (OSL GrazingView).
-GRAZING_VIEW = (0.3, 0.6)
-# fiber_peak(): T(wi) wi_z allowed up to this factor over the model's, below T(1): the OSL's PeakMargin 1.5
-# over 0.88, as the node group's coarser scan (steps of beta) may fall 12% below the top.
-PEAK_MARGIN = 1.7
+VERSION = 10
+# The fiber band (as the OSL's FiberLobe 1): lobes, the widest alpha, the overlap of neighbours, the span
+# of meridians where the highlight cone is below the surface, Newton steps on the model and on the cone.
+BAND_LOBES = 5      # the OSL's 7 would not fit Cycles' SVM stack (255 floats): docs/shaders.md
+BAND_MAX_ALPHA = 0.7
+BAND_OVERLAP = 0.8
+BAND_SPAN = 0.6
+BAND_NEWTON = 2
+BAND_CONE = 2
+LOG_FLOOR = math.log(1e-30)
 # Coat roughness in Principled's convention (GGX alpha = r^2): sqrt of the model's default alpha 0.05.
 COAT_ROUGHNESS = 0.2236
 
@@ -44,56 +47,6 @@ def _beckmann_lambda(ax, ay, vx, vy, vz):
     return sq.lt(0.39).where(0.0, lam)
 
 
-def _psi(w_e, w_b, u_xy, u_z, eta):
-    """asin(s(w) . u) in the (e, b, z) frame, u = (u_xy, 0, u_z); s(w) needs only w_e and w_b."""
-    s_z = (1.0 - (w_e * w_e + w_b * w_b) / (eta * eta)).max(0.0).sqrt()
-    return (w_e * u_xy / eta + s_z * u_z).asin()
-
-
-def _ring_logs(w, wo, u_xy, u_z, eta, psi_o, beta, tilt_c, tilt_s, alpha_y):
-    """As ring_logs() in osl/woodscan_wood.osl: (-sx^2, rest, target) at w = (e, b, z)."""
-    psi_w = _psi(w[0], w[1], u_xy, u_z, eta)
-    psi_h = psi_o + psi_w
-    target = -(psi_h * psi_h) / (2.0 * beta * beta) - 2.0 * (0.5 * (psi_o - psi_w)).cos().log()
-    h_e, h_b, h_z = w[0] + wo[0], w[1] + wo[1], w[2] + wo[2]
-    hn = h_z * tilt_c + h_e * tilt_s
-    sx = (h_e * tilt_c - h_z * tilt_s) / hn
-    sy = h_b / hn
-    rest = -(sy * sy) / (alpha_y * alpha_y) + 2.0 * (1.0 + sx * sx + sy * sy).log()
-    return -(sx * sx), rest, target
-
-
-def _fiber_peak(psi_o, u_z, eta, beta):
-    """As fiber_peak() in the OSL (ExactPeak): the model's largest g / cos^2(psi_d / 2) T(wi) wi_z
-    over wi, T(wi) wi_z at the wi nearest the normal on each psi_i's cone, psi_i scanned over
-    +-4 beta of the Gaussian's top in steps of beta (the OSL: beta / 2; nodes are slow to build: the
-    scan may fall 12% below the top, exp(-1/8)); T(wi) wi_z allowed up to PEAK_MARGIN times, below T(1)."""
-    theta_u = u_z.clamp(-1.0, 1.0).f("ARCCOSINE")
-    theta_c = (1.0 / eta).asin()
-    psi_lo = math.pi / 2 - (theta_u + theta_c).min(math.pi)
-    psi_hi = math.pi / 2 - (theta_u - theta_c).max(0.0)
-    psi_star = (-psi_o).max(psi_lo).min(psi_hi)
-    t_top = _fresnel_t(Scalar(psi_o.b, 1.0), eta)
-    peak = None
-    for k in range(-4, 5):
-        psi_i = (psi_star + k * beta).max(psi_lo).min(psi_hi)
-        psi_h = psi_o + psi_i
-        c = (0.5 * (psi_o - psi_i)).cos()
-        sg = eta * (theta_u - (math.pi / 2 - psi_i)).abs().min(theta_c).sin()
-        wz = (1.0 - sg * sg).max(0.0).sqrt()
-        t_wz = (PEAK_MARGIN * _fresnel_t(wz, eta) * wz).min(t_top)
-        value = (t_wz * (-(psi_h * psi_h) / (2.0 * beta * beta)).exp()
-                 / (beta * math.sqrt(2 * math.pi) * c * c))
-        peak = value if peak is None else peak.max(value)
-    return peak
-
-
-def _beckmann_peak_factor(alpha):
-    """As beckmann_peak_factor() in the OSL: max of D(h) pi alpha_x alpha_y."""
-    a2 = alpha * alpha
-    return a2.f("GREATER_THAN", 0.5).where(4.0 * a2 * a2 * (-(2.0 * a2 - 1.0) / a2).exp(), 1.0)
-
-
 def _mean_transmittance_fit():
     """Quadratic in ior for <T> = int T(mu) 2 mu dmu (the OSL computes it exactly)."""
     import numpy as np
@@ -109,16 +62,224 @@ def _mean_transmittance_fit():
     return [float(c) for c in np.polyfit(etas, means, 2)]
 
 
+_F, _V = "NodeSocketFloat", "NodeSocketVector"
+_MODEL_IN = [("U", _V), ("PsiO", _F), ("Eta", _F), ("Beta", _F), ("To", _F)]
+
+
+def _s_dot_u(w, u, eta):
+    """s(w) . u (docs/spec.md section 2), w and u Vecs in the sample frame."""
+    x, y, _ = w.xyz()
+    ux, uy, uz = u.xyz()
+    s_z = (1.0 - (x * x + y * y) / (eta * eta)).max(0.0).sqrt()
+    return (x * ux + y * uy) / eta + uz * s_z
+
+
+def _model_log_body(b, v):
+    """model_log() of the OSL: log of the fiber term with T(wi) T(wo) wi_z, LOG_FLOOR below the horizon."""
+    w, eta, beta, psi_o = v["W"], v["Eta"], v["Beta"], v["PsiO"]
+    z = w.xyz()[2]
+    psi_i = _s_dot_u(w, v["U"], eta).asin()
+    psi_h = psi_o + psi_i
+    c = (0.5 * (psi_o - psi_i)).cos()
+    value = ((v["To"] * _fresnel_t(z, eta) * z).max(1e-30).log() - psi_h * psi_h / (2.0 * beta * beta)
+             - (beta * math.sqrt(2.0 * math.pi)).log() - 2.0 * c.max(1e-30).log())
+    return {"Log": Scalar(b, 0.0).lt(z).where(value.max(LOG_FLOOR), LOG_FLOOR)}
+
+
+def _lobe_body(b, v):
+    """One meridian of the band (the OSL's loop body over j): the ridge point P, the lobe's normal N
+    and tangent T, its alpha across, and the model at P (0: no lobe)."""
+    S = lambda value: Scalar(b, value)  # noqa: E731
+    log_group = subgroup(".Woodscan Band Log", VERSION, [("W", _V)] + _MODEL_IN, [("Log", _F)], _model_log_body)
+    common = {k: v[k] for k, _ in _MODEL_IN}
+    model_log = lambda w: call(b, log_group, W=w, **common)["Log"]  # noqa: E731
+    t_axis, wo, u, eta, beta, psi_o_in = v["TAxis"], v["Wo"], v["U"], v["Eta"], v["Beta"], v["PsiO"]
+    ux, uy, uz = u.xyz()
+    ph = v["Ph"]
+    mer = v["MX"] * ph.cos() + v["MY"] * ph.sin()
+    tz, mz = t_axis.xyz()[2], mer.xyz()[2]
+    rz = (tz * tz + mz * mz).sqrt()
+    th0 = tz.f("ARCTAN2", mz)
+    half = (0.02 / rz.max(1e-6)).min(1.0).f("ARCCOSINE")
+    lo = (th0 - half).max(-math.pi / 2 + 1e-3)
+    hi = (th0 + half).min(math.pi / 2 - 1e-3)
+    on = lambda t: t_axis * t.sin() + mer * t.cos()  # noqa: E731
+    # the start: the meridian's crossing of the linearised cone, then Newton steps on the exact cone
+    # s(w) . u = -sin(psi_o) (the OSL scans the meridian instead: 8 model evaluations more per lobe)
+    th = v["KC"].asin().clamp(lo + 0.01, hi - 0.01)
+    target = psi_o_in.sin()
+    for _ in range(BAND_CONE):
+        g0 = _s_dot_u(on(th), u, eta) + target
+        dg = (_s_dot_u(on(th + 0.01), u, eta) - _s_dot_u(on(th - 0.01), u, eta)) / 0.02
+        step = (g0 / (dg.abs().max(1e-6) * (S(0.0).lt(dg) * 2.0 - 1.0))).clamp(-0.3, 0.3)
+        th = (th - S(1e-6).lt(dg.abs()) * step).clamp(lo + 0.01, hi - 0.01)
+    for _ in range(BAND_NEWTON):
+        f0, fp, fm = model_log(on(th)), model_log(on(th + 0.01)), model_log(on(th - 0.01))
+        c2 = (fp + fm - 2.0 * f0) / 1e-4
+        step = ((fp - fm) / 0.02 / c2).clamp(-0.1, 0.1)
+        th = (th - c2.lt(0.0) * step).clamp(lo, hi)
+    w = on(th)
+    n_j = (w + wo).normalize()
+    x, y, _ = w.xyz()
+    s_z = (1.0 - (x * x + y * y) / (eta * eta)).max(1e-6).sqrt()
+    k = uz / (eta * eta * s_z)
+    g = Vec.of(b, ux / eta - k * x, uy / eta - k * y, 0.0)
+    gp = g - w * g.dot(w)
+    d = gp.normalize()
+    t_j = w.cross(d).cross(n_j).normalize()
+    l0 = model_log(w)
+    valid = (1.0 - rz.lt(0.03)) * S(-60.0).lt(l0)
+    sig = beta * (1.0 - _s_dot_u(w, u, eta).sq()).max(1e-4).sqrt() / gp.length().max(1e-4)
+    wp = (w + d * sig).normalize()
+    wm = (w - d * sig).normalize()
+    wp = wp.where(S(0.005).lt(wp.xyz()[2]), w)
+    wm = wm.where(S(0.005).lt(wm.xyz()[2]), w)
+    hp, hm = (wp + wo).normalize(), (wm + wo).normalize()
+    sxp = hp.dot(t_j) / hp.dot(n_j)
+    sxm = hm.dot(t_j) / hm.dot(n_j)
+    lr = (model_log(wp) - l0).max(-8.0) + (model_log(wm) - l0).max(-8.0)
+    hq = ((w + d * 0.01).normalize() + wo).normalize()
+    hr = ((w - d * 0.01).normalize() + wo).normalize()
+    ds = (hq.dot(t_j) / hq.dot(n_j) - hr.dot(t_j) / hr.dot(n_j)) / 0.02
+    s2 = sxp * sxp + sxm * sxm
+    use = S(1e-12).lt(s2) * lr.lt(-1e-3)
+    a_x = use.where((s2 / (-lr)).sqrt().clamp(1e-3, BAND_MAX_ALPHA),
+                    (math.sqrt(2.0) * ds.abs() * sig).clamp(1e-3, BAND_MAX_ALPHA))
+    fx, fy, fz = v["FX"], v["FY"], v["FZ"]
+    world = lambda a: (fx * a.xyz()[0] + fy * a.xyz()[1] + fz * a.xyz()[2]).normalize()  # noqa: E731
+    return {"N": world(n_j), "T": world(t_j), "AlphaX": a_x, "Model": valid * l0.exp()}
+
+
+def _pair_body(b, v):
+    """Cycles' Beckmann eval of lobe j (normal Nj, tangent Tj, widths AX, AY) at P_k, the mirror of wo
+    about Nk (the ridge point whose half vector with wo is Nk): the OSL's beckmann_eval(); in any frame
+    (world space here)."""
+    S = lambda value: Scalar(b, value)  # noqa: E731
+    n_k, n_j, t_j, wo = v["Nk"], v["Nj"], v["Tj"], v["Wo"]
+    ax, ay = v["AX"], v["AY"]
+    p_k = n_k * (2.0 * n_k.dot(wo)) - wo
+    y_j = n_j.cross(t_j)
+    cos_o = n_j.dot(wo)
+    lam_o = _beckmann_lambda(ax, ay, wo.dot(t_j), wo.dot(y_j), cos_o)
+    c_i = n_j.dot(p_k)
+    lam_i = _beckmann_lambda(ax, ay, p_k.dot(t_j), p_k.dot(y_j), c_i)
+    hn = n_k.dot(n_j)
+    sx = n_k.dot(t_j) / hn
+    sy = n_k.dot(y_j) / hn
+    c4 = (1.0 / (1.0 + sx * sx + sy * sy)).sq()
+    d_val = (-(sx * sx / (ax * ax) + sy * sy / (ay * ay))).exp() / (c4 * math.pi * ax * ay)
+    facing = S(0.0).lt(c_i) * S(0.0).lt(cos_o)
+    return {"L": facing * d_val * 0.25 / cos_o / (1.0 + lam_o + lam_i)}
+
+
+_PAIR_IN = [("Nk", _V), ("Nj", _V), ("Tj", _V), ("Wo", _V), ("AX", _F), ("AY", _F)]
+
+
+def _band_lobes(b, eta, beta, t_o, u, wo_l, nominal, frame, colour):
+    """The fiber term: BAND_LOBES Beckmann lobes along the model's highlight band, as the OSL's
+    FiberLobe 1 (comments there), in sub-groups (".Woodscan Band ..."), made to fit Cycles' SVM stack
+    of 255 floats (docs/shaders.md): 5 lobes (the OSL: 7), each ridge started at the linearised cone's
+    crossing of its meridian (BAND_CONE Newton steps on the exact cone, then BAND_NEWTON on the model;
+    the OSL scans the meridian), and the weights by one multiplicative pass (the OSL: Gauss-Seidel
+    sweeps). Vectors are in the sample frame; returns the shader socket of their sum."""
+    lobe_group = subgroup(".Woodscan Band Lobe", VERSION,
+                          [("Ph", _F), ("KC", _F), ("TAxis", _V), ("MX", _V), ("MY", _V), ("Wo", _V), ("FX", _V), ("FY", _V),
+                           ("FZ", _V)]
+                          + _MODEL_IN,
+                          [("N", _V), ("T", _V), ("AlphaX", _F), ("Model", _F)], _lobe_body)
+    pair_group = subgroup(".Woodscan Band Pair", VERSION, _PAIR_IN, [("L", _F)], _pair_body)
+    S = lambda value: Scalar(b, value)  # noqa: E731
+    ux, uy, uz = u.xyz()
+    wo = Vec.of(b, *wo_l)
+    psi_o = _s_dot_u(wo, u, eta).asin()
+    wz0 = nominal.clamp(0.0, 89.0).f("RADIANS").cos()
+    ct0 = (1.0 - (1.0 - wz0 * wz0) / (eta * eta)).sqrt()
+    lin_b = wz0 / (eta * eta * ct0)
+    lin_a = ct0 - lin_b * wz0
+    tl = Vec.of(b, ux / eta, uy / eta, lin_b * uz)
+    len_t = tl.length().max(1e-4)
+    t_axis = tl * (1.0 / len_t)
+    tz = t_axis.xyz()[2]
+    k_c = ((-psi_o.sin() - lin_a * uz) / len_t).clamp(-0.999, 0.999)
+    z_perp = Vec(b, (0.0, 0.0, 1.0)) - t_axis * tz
+    z_len = z_perp.length()
+    m_x = z_perp.normalize().where(S(1e-4).lt(z_len), (1.0, 0.0, 0.0))
+    m_y = t_axis.cross(m_x)
+    cos_lim = (0.02 - k_c * tz) / ((1.0 - k_c * k_c).sqrt() * z_len).max(1e-6)
+    nb = BAND_LOBES
+    ph_max = cos_lim.abs().lt(1.0).where(cos_lim.clamp(-1.0, 1.0).f("ARCCOSINE"),
+                                         cos_lim.lt(-1.0).where(math.pi * (1.0 - 1.0 / nb), BAND_SPAN))
+    fx, fy, fz = frame
+    wo_world = (Vec(b, fx) * wo_l[0] + Vec(b, fy) * wo_l[1] + Vec(b, fz) * wo_l[2])
+    common = dict(KC=k_c, TAxis=t_axis, MX=m_x, MY=m_y, Wo=wo, FX=fx, FY=fy, FZ=fz, U=u, PsiO=psi_o, Eta=eta, Beta=beta, To=t_o)
+    # Cycles' SVM compiles every node whose inputs are ready, in id order: each lobe waits for the one
+    # before by a zero made from its result (not constant-folded), so that lobes are not computed side
+    # by side on the stack.
+    zero = lambda x: x.min(0.0).max(0.0)  # noqa: E731
+    lobes = []
+    for j in range(nb):
+        ph = ph_max * (2.0 * (j + 0.5) / nb - 1.0)
+        lobes.append(call(b, lobe_group, Ph=ph if not lobes else ph + zero(lobes[-1]["Model"]), **common))
+    nrm, tng, axs, mods = ([lobe[k] for lobe in lobes] for k in ("N", "T", "AlphaX", "Model"))
+    ays = []
+    for j in range(nb):
+        y_j = tng[j].cross(nrm[j]) * -1.0  # N x T, not the node the Beckmann evals share (Cycles merges equal nodes)
+        reach = None
+        for k in (j - 1, j + 1):
+            if 0 <= k < nb:
+                r = (nrm[k].dot(y_j) / nrm[k].dot(nrm[j]).max(1e-3)).abs()
+                reach = r if reach is None else reach.max(r)
+        ays.append(S(1.0) if reach is None else (BAND_OVERLAP * reach).max(axs[j]).min(BAND_MAX_ALPHA))
+    # The weights: w0_j exact for lobe j alone, then one multiplicative pass, w_k = w0_k m_k / S_k with
+    # S_k = sum_j w0_j B_j(P_k) (B_j: lobe j's Beckmann eval, P_k: ridge point k). Cycles' SVM stack holds
+    # 255 floats, so the sums go column by column (lobe j's frame values die with its column) and the
+    # matrix is never held; a zero made from w0_j keeps Cycles from merging the evals' per-ridge-point
+    # nodes across columns, which would keep them alive from the first column to the last.
+
+    def pair(k, j, n_k):
+        return call(b, pair_group, Nk=n_k, Nj=nrm[j], Tj=tng[j], Wo=wo_world, AX=axs[j], AY=ays[j])["L"]
+
+    w0, sums = [None] * nb, [None] * nb
+    for j in range(nb):
+        b_jj = pair(j, j, nrm[j])
+        w0[j] = S(1e-8).lt(b_jj) * mods[j] / b_jj.max(1e-8)  # 0 where the lobe cannot reach its own point
+        one_j = 1.0 + zero(w0[j])  # a Scale by it, not an Add of a float to a vector: Cycles' conversion
+        # nodes come last in its compile order, and all that hangs on them would wait for them
+        for k in range(nb):
+            term = w0[j] * (b_jj if k == j else pair(k, j, nrm[k] * one_j))
+            sums[k] = term if sums[k] is None else sums[k] + term
+    # Cycles compiles a closure's inputs as it reaches the closure: were lobe 1's weight to need only
+    # S_1, the other sums (and every column's frame values) would wait for lobe 2's closure.
+    z_all = zero(sum(sums[1:], sums[0]))
+    wts = [w0[k] * mods[k] / (sums[k] + z_all).max(1e-30) for k in range(nb)]
+    total = None
+    for j in range(nb):
+        glossy = b.node("ShaderNodeBsdfGlossy", distribution="BECKMANN")
+        # Glossy (Cycles SVM): alpha along Tangent = r^2 (1 - A), across = r^2 / (1 - A).
+        b.link((axs[j] * ays[j]).sqrt().sqrt().v, glossy.inputs["Roughness"])
+        b.link((1.0 - (axs[j] / ays[j]).sqrt()).clamp(0.0, 0.99).v, glossy.inputs["Anisotropy"])
+        b.link(tng[j].v, glossy.inputs["Tangent"])
+        b.link(nrm[j].v, glossy.inputs["Normal"])
+        b.link(b.scale(colour, wts[j].v), glossy.inputs["Color"])
+        total = _add_shader(b, total, glossy.outputs[0])
+    return total
+
+
+def _add_shader(b, total, shader):
+    """total + shader by an Add Shader node (total None: shader itself)."""
+    if total is None:
+        return shader
+    add = b.node("ShaderNodeAddShader")
+    b.link(total, add.inputs[0])
+    b.link(shader, add.inputs[1])
+    return add.outputs[0]
+
+
 def build_node_group():
     """The node group "Woodscan Wood BSDF" (built once; later calls return it)."""
-    group = bpy.data.node_groups.get(NODE_GROUP_NAME)
-    if group is not None and group.get("woodscan_version") == VERSION:
+    group, current = versioned_group(NODE_GROUP_NAME, VERSION)
+    if current:
         return group
-    if group is None:
-        group = bpy.data.node_groups.new(NODE_GROUP_NAME, "ShaderNodeTree")
-    group.nodes.clear()
-    group.interface.clear()
-    group["woodscan_version"] = VERSION
     _new_socket(group, "Diffuse", "INPUT", "NodeSocketColor", (0.4, 0.25, 0.12, 1.0))
     _new_socket(group, "Fiber Color", "INPUT", "NodeSocketColor", (0.2, 0.14, 0.08, 1.0))
     _new_socket(group, "Fiber Direction", "INPUT", "NodeSocketVector", (1.0, 0.0, 0.0))
@@ -191,129 +352,13 @@ def build_node_group():
         weight = (S(drops[j]) - drops[j + 1]) * (2.0 * (1.0 - math.cos(angles[j + 1])))
         b.link(b.scale(src["Diffuse"], b.mul(b.mul(src["Diffuse Gain"], t_o), weight.v)), toon.inputs["Color"])
         b.link(normal, toon.inputs["Normal"])
-        if body_cycles is None:
-            body_cycles = toon.outputs[0]
-        else:
-            add = b.node("ShaderNodeAddShader")
-            b.link(body_cycles, add.inputs[0])
-            b.link(toon.outputs[0], add.inputs[1])
-            body_cycles = add.outputs[0]
+        body_cycles = _add_shader(b, body_cycles, toon.outputs[0])
 
-    # Fiber lobe: anisotropic Beckmann (Glossy BSDF), as woodscan_wood.osl (comments there),
-    # in the (e, b, z) frame: e = fiber azimuth, b = N x e, z = N.
-    eta_s, beta_s, t_o_s = S(eta), S(beta), S(t_o)
-    u_xy = (S(u_x) * u_x + S(u_y) * u_y).sqrt()
-    u_zs = S(u_z)
-    e_world = b.vmath("NORMALIZE", b.vmath("ADD", b.vmath("ADD", b.scale(frame_x, u_x), b.scale(frame_y, u_y)),
-                                           b.scale(frame_x, 1e-5)))
-    b_world = b.vmath("CROSS_PRODUCT", normal, e_world)
-    wo_e, wo_b, wo_zs = S(b.dot(wo_world, e_world)), S(b.dot(wo_world, b_world)), S(wo_z)
-    wo_l = (wo_e, wo_b, wo_zs)
-    wz0 = S(src["Nominal Incidence"]).clamp(0.0, 89.0).f("RADIANS").cos()
-    s0 = (1.0 - wz0 * wz0).sqrt()
-    ct0 = (1.0 - (1.0 - wz0 * wz0) / (eta_s * eta_s)).sqrt()
-    lin_b = wz0 / (eta_s * eta_s * ct0)
-    lin_a = ct0 - lin_b * wz0
-    psi_o = _psi(wo_e, wo_b, u_xy, u_zs, eta_s)
-    tl_e = (u_xy / eta_s).max(1e-4)
-    k_hl = -psi_o.sin() - lin_a * u_zs
-    p_e = (k_hl - lin_b * u_zs * wz0) / tl_e
-    tilt = (p_e + wo_e).f("ARCTAN2", wz0 + wo_zs).clamp(-MAX_TILT, MAX_TILT)
-    q_e = p_e.max(-s0).min(s0)
-    q_b = (s0 * s0 - q_e * q_e).max(0.0).sqrt()
-    psi_q = _psi(q_e, q_b, u_xy, u_zs, eta_s)
-    psi_hq = psi_o + psi_q
-    cos_hd = (0.5 * (psi_o - psi_q)).cos()
-    t_q = _fresnel_t(wz0, eta_s)
-    target_q = (t_q * t_o_s * (-(psi_hq * psi_hq) / (2.0 * beta_s * beta_s)).exp()
-                / (beta_s * math.sqrt(2 * math.pi) * cos_hd * cos_hd) * wz0)
-    h_e, h_b, h_z = q_e + wo_e, q_b + wo_b, wz0 + wo_zs
-    phi_q = q_b.f("ARCTAN2", q_e)
-    d_phi = (beta_s * eta_s / (u_xy * s0).max(1e-3)).clamp(0.02, 0.6)
-
-    def fit_lobe(tilt):
-        """Widths at this tilt of N' and the Newton step of the tilt (fit_lobe() in the OSL)."""
-        tc, ts = tilt.cos(), tilt.sin()
-        hq_n = h_z * tc + h_e * ts
-        sx_q = (h_e * tc - h_z * ts) / hq_n
-        sy_q = h_b / hq_n
-        dphi = h_z / (h_e * h_e + h_z * h_z)
-        dpsi = (u_xy / eta_s) / psi_q.cos().max(1e-3)
-        ratio = dphi / dpsi.max(1e-4)
-        small = psi_hq.abs().lt(1e-3)
-        ratio_t = small.where(ratio, sx_q * (1.0 + sx_q * sx_q) / (small.where(1.0, psi_hq)))
-        alpha_x = (beta_s * (2.0 * ratio_t.max(0.25 * ratio) * ratio).sqrt()).clamp(1e-3, 1.0)
-        # alpha_y from the fall-off between Q and R, the mirror of wo about N'.
-        won = wo_zs * tc + wo_e * ts
-        r_e, r_b, r_zr = 2.0 * won * ts - wo_e, -wo_b, 2.0 * won * tc - wo_zs
-        r_z = r_zr.max(1e-3)
-        psi_r = _psi(r_e, r_b, u_xy, u_zs, eta_s)
-        cos_hr = (0.5 * (psi_o - psi_r)).cos()
-        f_q = t_q * wz0 / (cos_hd * cos_hd)
-        f_r = _fresnel_t(r_z, eta_s) * r_z / (cos_hr * cos_hr)
-        cq4 = (1.0 / (1.0 + sx_q * sx_q + sy_q * sy_q)).sq()
-        rho = f_q / f_r.max(1e-6) * cq4
-        alpha_y_fit = (sy_q.abs() / (-(rho.min(0.999).log())).sqrt()).max(alpha_x).min(1.0)
-        alpha_y = rho.lt(0.999).where(alpha_y_fit, 1.0)
-        # alpha_x: log-curvature along the ring equal to the model's (reachable highlights).
-        logs = []
-        for sign in (0.0, -1.0, 1.0):
-            phi = phi_q + sign * d_phi
-            w = (s0 * phi.cos(), s0 * phi.sin(), wz0)
-            logs.append(_ring_logs(w, wo_l, u_xy, u_zs, eta_s, psi_o, beta_s, tc, ts, alpha_y))
-        c_sx = logs[1][0] + logs[2][0] - 2.0 * logs[0][0]
-        c_left = (logs[1][2] + logs[2][2] - 2.0 * logs[0][2]) - (logs[1][1] + logs[2][1] - 2.0 * logs[0][1])
-        use = p_e.abs().lt(s0) * c_sx.lt(-1e-7) * c_left.lt(-1e-7)
-        alpha_x = use.where((c_sx / use.where(c_left, -1.0)).max(0.0).sqrt().clamp(1e-3, 1.0), alpha_x)
-        # Newton step on the tilt for the log-slope along the ring at Q (OSL comments).
-        s_lobe = (logs[2][0] - logs[1][0]) / (alpha_x * alpha_x) + (logs[2][1] - logs[1][1])
-        s_tgt = logs[2][2] - logs[1][2]
-        da_h = -q_b * h_z / (h_e * h_e + h_z * h_z) * 2.0 * d_phi
-        step = ((s_tgt - s_lobe) * alpha_x * alpha_x / (-2.0 * da_h.abs().max(1e-6))).clamp(-0.1, 0.1)  # da_h < 0
-        return alpha_x, alpha_y, step
-
-    # Pass 1: zero set through Q, widths; pass 2: N' re-tilted so that the log-slope at Q
-    # matches too, widths of pass 1 kept (reachable highlights with +-2 sigma on one side
-    # of e; elsewhere the tilt of pass 1).
-    alpha_x, alpha_y, step = fit_lobe(tilt)
-    separated = (2.0 * d_phi).lt(phi_q) * phi_q.lt(math.pi - 2.0 * d_phi) * p_e.abs().lt(s0)
-    tilt = (tilt + separated * step).clamp(-MAX_TILT, MAX_TILT)
-    tc, ts = tilt.cos(), tilt.sin()
-    won = wo_zs * tc + wo_e * ts
-    hq_n = h_z * tc + h_e * ts
-    sx_q = (h_e * tc - h_z * ts) / hq_n
-    sy_q = h_b / hq_n
-    cq4 = (1.0 / (1.0 + sx_q * sx_q + sy_q * sy_q)).sq()
-    # Cycles' Beckmann eval at Q, and the weight that makes the lobe exact there.
-    cos_nv = won.max(1e-4)
-    d_q = ((-(sx_q * sx_q / (alpha_x * alpha_x) + sy_q * sy_q / (alpha_y * alpha_y))).exp()
-           / (cq4 * math.pi * alpha_x * alpha_y))
-    lam_o = _beckmann_lambda(alpha_x, alpha_y, wo_e * tc - wo_zs * ts, wo_b, cos_nv)
-    lam_q = _beckmann_lambda(alpha_x, alpha_y, q_e * tc - wz0 * ts, q_b, wz0 * tc + q_e * ts)
-    eval_q = d_q * 0.25 / cos_nv / (1.0 + lam_o + lam_q)
-    weight = target_q / eval_q.max(1e-12)
-    # Bounded at grazing (BoundLobe in the OSL, comments there): the lobe's peak capped at the
-    # model's largest fiber value over wi and, where R (the lobe's peak direction) is low, at the
-    # model's ridge at R; where R is higher at 4x the model at Q.
-    peak_eval = (0.25 * _beckmann_peak_factor(alpha_x.max(alpha_y))
-                 / (math.pi * alpha_x * alpha_y * cos_nv * (1.0 + lam_o)))
-    r_e, r_b, r_z = 2.0 * won * ts - wo_e, -wo_b, (2.0 * won * tc - wo_zs).clamp(0.0, 1.0)
-    cos_hr = (0.5 * (psi_o - _psi(r_e, r_b, u_xy, u_zs, eta_s))).cos()
-    ridge = _fresnel_t(r_z, eta_s) * r_z / (cos_hr * cos_hr * beta_s * math.sqrt(2 * math.pi))
-    high = ((r_z - 0.15) / 0.2).clamp(0.0, 1.0)
-    view = ((wo_zs - GRAZING_VIEW[0]) / (GRAZING_VIEW[1] - GRAZING_VIEW[0])).clamp(0.0, 1.0)
-    over = 1.0 + 3.0 * (view * view * (3.0 - 2.0 * view))
-    allowed = ridge.max(high * high * (3.0 - 2.0 * high) * over * target_q / t_o_s.max(1e-6))
-    weight = weight.min(t_o_s * _fiber_peak(psi_o, u_zs, eta_s, beta_s).min(allowed) / peak_eval)
-    n_prime = b.vmath("NORMALIZE", b.vmath("ADD", b.scale(normal, tc.v), b.scale(e_world, ts.v)))
-    fiber = b.node("ShaderNodeBsdfGlossy", distribution="BECKMANN")
-    # Glossy (Cycles SVM): alpha along Tangent = r^2 (1 - A), across = r^2 / (1 - A).
-    t_prime = b.vmath("NORMALIZE", b.vmath("SUBTRACT", b.scale(e_world, tc.v), b.scale(normal, ts.v)))
-    b.link((alpha_x * alpha_y).sqrt().sqrt().v, fiber.inputs["Roughness"])
-    b.link((1.0 - (alpha_x / alpha_y).sqrt()).clamp(0.0, 0.99).v, fiber.inputs["Anisotropy"])
-    b.link(t_prime, fiber.inputs["Tangent"])
-    b.link(n_prime, fiber.inputs["Normal"])
-    b.link(b.scale(b.scale(src["Fiber Color"], src["Fiber Gain"]), weight.v), fiber.inputs["Color"])
+    # Fiber: Beckmann lobes (Glossy BSDFs) along the highlight band, as woodscan_wood.osl's
+    # FiberLobe 1 (comments there), in the sample frame (x = +U, y = +V, z = N).
+    fiber_out = _band_lobes(b, S(eta), S(beta), S(t_o), Vec(b, u), (S(wo_x), S(wo_y), S(b.dot(wo_world, normal))),
+                            S(src["Nominal Incidence"]), (frame_x, frame_y, normal),
+                            b.scale(src["Fiber Color"], src["Fiber Gain"]))
 
     # Clear coat: GGX with the dielectric Fresnel at the half vector, as the OSL's dielectric_bsdf: a
     # Principled BSDF with a black base (no diffuse, no metal, no transmission: its specular layer alone),
@@ -340,7 +385,7 @@ def build_node_group():
     for diffuse_out, out_name in ((body_cycles, "BSDF"), (diffuse_bsdf.outputs[0], "EEVEE BSDF")):
         body = b.node("ShaderNodeAddShader")
         b.link(diffuse_out, body.inputs[0])
-        b.link(fiber.outputs[0], body.inputs[1])
+        b.link(fiber_out, body.inputs[1])
         total = b.node("ShaderNodeAddShader")
         b.link(body.outputs[0], total.inputs[0])
         b.link(coat.outputs[0], total.inputs[1])

@@ -29,9 +29,7 @@ from __future__ import annotations
 
 import math
 
-import bpy
-
-from .node_builder import NodeBuilder, Scalar, new_socket as _socket
+from .node_builder import NodeBuilder, Scalar, new_socket as _socket, versioned_group
 
 MAPPING_GROUP = "Woodscan Mapping"
 BLEND_GROUP = "Woodscan Tile Blend"
@@ -42,15 +40,9 @@ TAPS = ("A", "B", "C")
 
 
 def _fresh_group(name):
-    group = bpy.data.node_groups.get(name)
-    if group is not None and group.get("woodscan_version") == VERSION:
-        return group, False
-    if group is None:
-        group = bpy.data.node_groups.new(name, "ShaderNodeTree")
-    group.nodes.clear()
-    group.interface.clear()
-    group["woodscan_version"] = VERSION
-    return group, True
+    """(the group ``name``, True where it was (re)made at this module's VERSION)."""
+    group, current = versioned_group(name, VERSION)
+    return group, not current
 
 
 def _vec(b, x, y, z=0.0):

@@ -102,7 +102,8 @@ def test_second_apply_updates_the_placement_in_place(dev_addon, cherry):
     assert [m.name for m in bpy.data.materials if "woodscan_maps_dir" in m] == ["Woodscan cherry"]
     mapping = _mapping(material)
     assert mapping["Scale"] == pytest.approx(2.5) and mapping["Grain Rotation"] == pytest.approx(90.0)
-    # De-repetition mixes one BSDF per lookup: turning it on rebuilds the material under its name.
+    # De-repetition picks one lookup's fiber direction per sample for the node group's one BSDF (the OSL
+    # mixes one BSDF per lookup): turning it on rebuilds the material under its name.
     assert bpy.ops.woodscan.apply_material(scan_dir=str(cherry), variant="node_group", scale=2.5,
                                            grain_rotation_deg=90.0, derepeat=True,
                                            object_names=plane.name) == {"FINISHED"}
@@ -111,7 +112,8 @@ def test_second_apply_updates_the_placement_in_place(dev_addon, cherry):
     assert material.name == "Woodscan cherry" and _mapping(material)["De-repetition"] == 1.0
     assert _mapping(material)["Scale"] == pytest.approx(2.5)
     assert sum(node.bl_idname == "ShaderNodeGroup" and node.node_tree.name == "Woodscan Wood BSDF"
-               for node in material.node_tree.nodes) == 3
+               for node in material.node_tree.nodes) == 1
+    assert any(node.bl_idname == "ShaderNodeTexWhiteNoise" for node in material.node_tree.nodes)
     assert bpy.ops.woodscan.apply_material(scan_dir=str(cherry), variant="node_group", derepeat=False,
                                            object_names=plane.name) == {"FINISHED"}
     material = plane.data.materials[0]

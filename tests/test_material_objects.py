@@ -94,12 +94,10 @@ SIDE_LIGHT = ("point az180 el15",)
 @pytest.mark.parametrize("variant", ["osl", "node_group"])
 def test_fiber_lobe_within_the_models_peak_on_a_sphere(steep_maps, variant):
     """The fiber term alone on the sphere lit from the side at 15 degrees stays near the model's peak.
-    Node group (one lobe): its peak is capped at the model's largest value over the light directions for
-    that view with T(wi) wi_z taken at that light, up to 1.5x (fiber_peak(), ExactPeak, PeakMargin);
-    measured here 1.39x the probe's brightest, with 21 firefly pixels (above 3x the probe and its maximum)
-    where the lobe is misplaced (docs/shaders.md); bounded by T(1) instead (version 6) it was 1.6x. OSL
-    (lobes along the highlight band, each weighted to the model on its ridge): 1.07x, no firefly pixel
-    (the OSL's single lobe, FiberLobe 0, gave 1.33x and 22)."""
+    Both variants place lobes along the highlight band, each weighted to the model on its ridge: OSL
+    1.07x the probe's brightest, node group (version 10) 1.07x, no firefly pixel in either. The single
+    lobe gave 1.33x and 22 firefly pixels (OSL FiberLobe 0) and 1.39x and 21 (node group version 9, its
+    peak capped at the model's largest value for the view)."""
     probe = _renders(steep_maps, "sphere", "probe", SIDE_LIGHT, diffuse_gain=0.0)
     rendered = _renders(steep_maps, "sphere", variant, SIDE_LIGHT, diffuse_gain=0.0)
     for name in SIDE_LIGHT:
@@ -115,19 +113,21 @@ def test_fiber_lobe_within_the_models_peak_on_a_sphere(steep_maps, variant):
 BAND_LIGHTS = ("point az270 el50", "point az225 el15", "point az90 el50")
 
 
+@pytest.mark.parametrize("variant", ["osl", "node_group"])
 @pytest.mark.parametrize("shape", ["cylinder", "plank"])
-def test_osl_fiber_lobes_follow_the_model_under_any_light(steep_maps, shape):
-    """The OSL's fiber term alone (lobes along the highlight band, FiberLobe 1) against the exact probe on
-    curved objects, under lights away from the rig's ring: rel RMSE over the three lights <= 0.15 (the
-    issue's target) and no pixel above 1.5x the probe's brightest. Measured here: cylinder 0.046, plank
-    0.078, brightest 1.03x / 1.04x; the single lobe fitted at the ring (FiberLobe 0) gives 0.61 and 0.71
-    (it fails this test)."""
+def test_fiber_lobes_follow_the_model_under_any_light(steep_maps, shape, variant):
+    """The fiber term alone (lobes along the highlight band: the OSL's FiberLobe 1, the node group's
+    version 10) against the exact probe on curved objects, under lights away from the rig's ring: rel
+    RMSE over the three lights <= 0.15 (the issue's target) and no pixel above 1.5x the probe's
+    brightest. Measured here: OSL cylinder 0.046, plank 0.078, brightest 1.03x / 1.04x; node group
+    (5 lobes) 0.060 and 0.116, 1.10x / 1.01x. The single lobe fitted at the ring fails it: the OSL's
+    FiberLobe 0 0.61 and 0.71, the node group's version 9 0.600 and 0.710."""
     probe = _renders(steep_maps, shape, "probe", BAND_LIGHTS, diffuse_gain=0.0)
     assert all(image.max() > 0 for image in probe.values()), "the probe sees no light: the scene is wrong"
-    rendered = _renders(steep_maps, shape, "osl", BAND_LIGHTS, diffuse_gain=0.0)
+    rendered = _renders(steep_maps, shape, variant, BAND_LIGHTS, diffuse_gain=0.0)
     err = sum(float(np.sum((rendered[n] - probe[n]) ** 2)) for n in BAND_LIGHTS)
     ref = sum(float(np.sum(probe[n] ** 2)) for n in BAND_LIGHTS)
     rel = (err / ref) ** 0.5
     peak = max(float(rendered[n].max()) / float(probe[n].max()) for n in BAND_LIGHTS)
-    assert rel <= 0.15, f"osl fiber lobes on the {shape}: rel RMSE {rel:.3f} against the probe"
-    assert peak <= 1.5, f"osl fiber lobes on the {shape}: brightest pixel {peak:.3g}x the probe's"
+    assert rel <= 0.15, f"{variant} fiber lobes on the {shape}: rel RMSE {rel:.3f} against the probe"
+    assert peak <= 1.5, f"{variant} fiber lobes on the {shape}: brightest pixel {peak:.3g}x the probe's"

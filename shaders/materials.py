@@ -28,6 +28,7 @@ import bpy
 
 from . import OSL_SHADERS, osl_source_path
 from . import texturing
+from .node_builder import NodeBuilder
 from .node_group import COAT_ROUGHNESS, NODE_GROUP_NAME, build_node_group  # noqa: F401 - NODE_GROUP_NAME: part of this module's API
 
 try:  # inside the built extension, fitter is a sibling subpackage of shaders
@@ -263,9 +264,8 @@ def _build_material(files, doc, variant, name, ior, coat_roughness, coat_weight,
         for blend_socket, shader_socket in inputs.items():
             tree.links.new(blend.outputs[blend_socket], shader.inputs[shader_socket])
         if len(taps) > 1:
-            direction = next(node for node in tree.nodes if node.bl_idname == "ShaderNodeTexImage"
-                             and node.label == f"fiber_direction {tap}")
-            tree.links.new(direction.outputs["Color"], shader.inputs[inputs["Fiber Direction"]])
+            tree.links.new(_lookup_texture(tree, "fiber_direction", tap).outputs["Color"],
+                           shader.inputs[inputs["Fiber Direction"]])
         if variant == "node_group" and placement["derepeat"]:
             tree.links.new(_random_lookup_direction(tree, mapping), shader.inputs["Fiber Direction"])
         tree.links.new(mapping.outputs["Tangent"], shader.inputs["Tangent"])
@@ -286,35 +286,27 @@ def _random_lookup_direction(tree, mapping):
     """The fiber direction of lookup A, B or C with probability w_A, w_B, w_C: a white noise of the
     shading position (a new value for every sample, as the position is) against the weights' running
     sums."""
-    def node(kind, x, y, **props):
-        made = tree.nodes.new(kind)
-        made.location = (x, y)
-        for key, value in props.items():
-            setattr(made, key, value)
-        return made
-
-    position = node("ShaderNodeNewGeometry", -350, -700)
-    noise = node("ShaderNodeTexWhiteNoise", -200, -700, noise_dimensions="3D")
-    tree.links.new(position.outputs["Position"], noise.inputs["Vector"])
-    bound = node("ShaderNodeMath", -200, -850, operation="ADD")
-    tree.links.new(mapping.outputs["Weight A"], bound.inputs[0])
-    tree.links.new(mapping.outputs["Weight B"], bound.inputs[1])
-    chosen = None
-    for index, (tap, limit) in enumerate((("C", None), ("B", bound.outputs[0]), ("A", mapping.outputs["Weight A"]))):
-        texture = next(n for n in tree.nodes if n.bl_idname == "ShaderNodeTexImage" and n.label == f"fiber_direction {tap}")
-        if chosen is None:
-            chosen = texture.outputs["Color"]
-            continue
-        below = node("ShaderNodeMath", -50, -700 - 120 * index, operation="LESS_THAN")
-        tree.links.new(noise.outputs["Value"], below.inputs[0])
-        tree.links.new(limit, below.inputs[1])
-        mix = node("ShaderNodeMix", 100, -700 - 120 * index, data_type="VECTOR")
+    b = NodeBuilder(tree)
+    noise = b.node("ShaderNodeTexWhiteNoise", noise_dimensions="3D")
+    tree.links.new(b.node("ShaderNodeNewGeometry").outputs["Position"], noise.inputs["Vector"])
+    weight = mapping.outputs
+    chosen = _lookup_texture(tree, "fiber_direction", "C").outputs["Color"]
+    for tap, limit in (("B", b.math("ADD", weight["Weight A"], weight["Weight B"])), ("A", weight["Weight A"])):
+        mix = b.node("ShaderNodeMix", data_type="VECTOR")
         sockets = {socket.identifier: socket for socket in list(mix.inputs) + list(mix.outputs)}
-        tree.links.new(below.outputs[0], sockets["Factor_Float"])
+        tree.links.new(b.math("LESS_THAN", noise.outputs["Value"], limit), sockets["Factor_Float"])
         tree.links.new(chosen, sockets["A_Vector"])
-        tree.links.new(texture.outputs["Color"], sockets["B_Vector"])
+        tree.links.new(_lookup_texture(tree, "fiber_direction", tap).outputs["Color"], sockets["B_Vector"])
         chosen = sockets["Result_Vector"]
+    for index, node in enumerate(list(tree.nodes)[-b.count:]):
+        node.location = (-350 + 150 * (index // 4), -700 - 120 * (index % 4))
     return chosen
+
+
+def _lookup_texture(tree, map_name, tap):
+    """The Image Texture node of ``map_name``'s lookup ``tap`` (texturing.build_lookups labels them)."""
+    return next(node for node in tree.nodes if node.bl_idname == "ShaderNodeTexImage"
+                and node.label == f"{map_name} {tap}")
 
 
 def built_with_derepeat(material):

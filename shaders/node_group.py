@@ -236,17 +236,18 @@ def _band_lobes(b, eta, beta, t_o, u, wo_l, nominal, frame, colour):
     # matrix is never held; a zero made from w0_j keeps Cycles from merging the evals' per-ridge-point
     # nodes across columns, which would keep them alive from the first column to the last.
 
-    def pair(k, j, n_k):
+    def pair(j, n_k):
+        """Lobe j's Beckmann eval at the ridge point whose half vector with wo is n_k."""
         return call(b, pair_group, Nk=n_k, Nj=nrm[j], Tj=tng[j], Wo=wo_world, AX=axs[j], AY=ays[j])["L"]
 
     w0, sums = [None] * nb, [None] * nb
     for j in range(nb):
-        b_jj = pair(j, j, nrm[j])
+        b_jj = pair(j, nrm[j])
         w0[j] = S(1e-8).lt(b_jj) * mods[j] / b_jj.max(1e-8)  # 0 where the lobe cannot reach its own point
         one_j = 1.0 + zero(w0[j])  # a Scale by it, not an Add of a float to a vector: Cycles' conversion
         # nodes come last in its compile order, and all that hangs on them would wait for them
         for k in range(nb):
-            term = w0[j] * (b_jj if k == j else pair(k, j, nrm[k] * one_j))
+            term = w0[j] * (b_jj if k == j else pair(j, nrm[k] * one_j))
             sums[k] = term if sums[k] is None else sums[k] + term
     # Cycles compiles a closure's inputs as it reaches the closure: were lobe 1's weight to need only
     # S_1, the other sums (and every column's frame values) would wait for lobe 2's closure.

@@ -39,12 +39,6 @@ GAMMA = 3.0
 TAPS = ("A", "B", "C")
 
 
-def _fresh_group(name):
-    """(the group ``name``, True where it was (re)made at this module's VERSION)."""
-    group, current = versioned_group(name, VERSION)
-    return group, not current
-
-
 def _vec(b, x, y, z=0.0):
     return b.combine(x.v if isinstance(x, Scalar) else x, y.v if isinstance(y, Scalar) else y,
                      z.v if isinstance(z, Scalar) else z)
@@ -61,8 +55,8 @@ def _fract(x):
 
 def build_mapping_group():
     """The node group "Woodscan Mapping" (built once; later calls return it)."""
-    group, fresh = _fresh_group(MAPPING_GROUP)
-    if not fresh:
+    group, current = versioned_group(MAPPING_GROUP, VERSION)
+    if current:
         return group
     _socket(group, "Scale", "INPUT", "NodeSocketFloat", 1.0, 1e-4, 1e4,
             "Size of the scan on the surface: 1 = its real size (pixel pitch x pixels)")
@@ -154,8 +148,8 @@ def build_mapping_group():
 
 def build_blend_group():
     """The node group "Woodscan Tile Blend" (built once; later calls return it)."""
-    group, fresh = _fresh_group(BLEND_GROUP)
-    if not fresh:
+    group, current = versioned_group(BLEND_GROUP, VERSION)
+    if current:
         return group
     for tap in TAPS:
         _socket(group, f"Diffuse {tap}", "INPUT", "NodeSocketColor", (0.4, 0.25, 0.12, 1.0))

@@ -16,15 +16,19 @@ from .node_builder import NodeBuilder, Scalar, Vec, call, new_socket as _new_soc
 NODE_GROUP_NAME = "Woodscan Wood BSDF"
 # Angles (degrees from the normal) of the Toon BSDF segments that make the Cycles diffuse.
 TOON_NODES = (0, 20, 40, 55, 65, 75, 82, 90)
-VERSION = 10
+VERSION = 11
 # The fiber band (as the OSL's FiberLobe 1): lobes, the widest alpha, the overlap of neighbours, the span
 # of meridians where the highlight cone is below the surface, Newton steps on the model and on the cone.
 BAND_LOBES = 5      # the OSL's 7 would not fit Cycles' SVM stack (255 floats): docs/shaders.md
 BAND_MAX_ALPHA = 0.7
 BAND_OVERLAP = 0.8
 BAND_SPAN = 0.6
-BAND_NEWTON = 2
+BAND_NEWTON = 4
+BAND_NEWTON_STEP = 0.2  # rad, the most one Newton step on the model moves
 BAND_CONE = 2
+# The horizon fit (_band_lobes) at grazing views: in full where wo_z < HORIZON_VIEW, off above HORIZON_VIEW_END.
+HORIZON_VIEW = 0.5
+HORIZON_VIEW_END = 0.7
 LOG_FLOOR = math.log(1e-30)
 # Coat roughness in Principled's convention (GGX alpha = r^2): sqrt of the model's default alpha 0.05.
 COAT_ROUGHNESS = 0.2236
@@ -116,7 +120,7 @@ def _lobe_body(b, v):
     for _ in range(BAND_NEWTON):
         f0, fp, fm = model_log(on(th)), model_log(on(th + 0.01)), model_log(on(th - 0.01))
         c2 = (fp + fm - 2.0 * f0) / 1e-4
-        step = ((fp - fm) / 0.02 / c2).clamp(-0.1, 0.1)
+        step = ((fp - fm) / 0.02 / c2).clamp(-BAND_NEWTON_STEP, BAND_NEWTON_STEP)
         th = (th - c2.lt(0.0) * step).clamp(lo, hi)
     w = on(th)
     n_j = (w + wo).normalize()
@@ -145,9 +149,20 @@ def _lobe_body(b, v):
     use = S(1e-12).lt(s2) * lr.lt(-1e-3)
     a_x = use.where((s2 / (-lr)).sqrt().clamp(1e-3, BAND_MAX_ALPHA),
                     (math.sqrt(2.0) * ds.abs() * sig).clamp(1e-3, BAND_MAX_ALPHA))
+    # Toward the horizon: the model at Q, halfway (in angle) from P to the horizon point below it, and Q's
+    # half-vector slopes in the lobe's frame, for the lobe's widths (_band_lobes: the horizon fit).
+    px_, py_, _ = w.xyz()
+    q = (w + Vec.of(b, px_, py_, 0.0).normalize()).normalize()
+    hq = (q + wo).normalize()
+    hn = hq.dot(n_j)
+    y_j = n_j.cross(t_j)
+    reach_q = S(1e-3).lt(hn)
     fx, fy, fz = v["FX"], v["FY"], v["FZ"]
     world = lambda a: (fx * a.xyz()[0] + fy * a.xyz()[1] + fz * a.xyz()[2]).normalize()  # noqa: E731
-    return {"N": world(n_j), "T": world(t_j), "AlphaX": a_x, "Model": valid * l0.exp()}
+    return {"N": world(n_j), "T": world(t_j), "AlphaX": a_x, "Model": valid * l0.exp(),
+            "HzX": (hq.dot(t_j) / hn.max(1e-3)).sq(), "HzY": (hq.dot(y_j) / hn.max(1e-3)).sq(),
+            "HzT": reach_q * ((HORIZON_VIEW_END - wo.xyz()[2]) / (HORIZON_VIEW_END - HORIZON_VIEW)).clamp(0.0, 1.0)
+            * (l0 - model_log(q)).max(0.0)}
 
 
 def _pair_body(b, v):
@@ -186,7 +201,8 @@ def _band_lobes(b, eta, beta, t_o, u, wo_l, nominal, frame, colour):
                           [("Ph", _F), ("KC", _F), ("TAxis", _V), ("MX", _V), ("MY", _V), ("Wo", _V), ("FX", _V), ("FY", _V),
                            ("FZ", _V)]
                           + _MODEL_IN,
-                          [("N", _V), ("T", _V), ("AlphaX", _F), ("Model", _F)], _lobe_body)
+                          [("N", _V), ("T", _V), ("AlphaX", _F), ("Model", _F), ("HzX", _F), ("HzY", _F), ("HzT", _F)],
+                          _lobe_body)
     pair_group = subgroup(".Woodscan Band Pair", VERSION, _PAIR_IN, [("L", _F)], _pair_body)
     S = lambda value: Scalar(b, value)  # noqa: E731
     ux, uy, uz = u.xyz()
@@ -230,6 +246,23 @@ def _band_lobes(b, eta, beta, t_o, u, wo_l, nominal, frame, colour):
                 r = (nrm[k].dot(y_j) / nrm[k].dot(nrm[j]).max(1e-3)).abs()
                 reach = r if reach is None else reach.max(r)
         ays.append(S(1.0) if reach is None else (BAND_OVERLAP * reach).max(axs[j]).min(BAND_MAX_ALPHA))
+    # The horizon fit: a lobe's Beckmann tail does not fall with T(wi) wi_z as the model does, and at
+    # grazing views and lights it lit the terminator where the model is dark (fireflies at silhouettes).
+    # Where the lobe at Q (halfway from its ridge point to the horizon) is brighter than the model's
+    # falloff from P to Q, the width on Q's side (across or along, whichever Q lies more on) narrows
+    # until they agree: sx^2 / ax^2 + sy^2 / ay^2 = ln(model(P) / model(Q)). Only at grazing views
+    # (wo_z below HORIZON_VIEW, fading out by HORIZON_VIEW_END), where silhouettes and bevels see view and
+    # light near the horizon together: at steeper views the narrowed lobes leave gaps along the band
+    # (the rig's view: orbit rel RMSE 0.04 -> 0.14, docs/shaders.md).
+    hzx, hzy, hzt = ([lobe[k] for lobe in lobes] for k in ("HzX", "HzY", "HzT"))
+    for j in range(nb):
+        ex, ey = hzx[j] / (axs[j] * axs[j]), hzy[j] / (ays[j] * ays[j])
+        short = (ex + ey).lt(hzt[j])
+        along = short * (1.0 - ey.lt(ex))
+        across = short - along
+        ay_fit = (hzy[j] / (hzt[j] - ex).max(1e-9)).sqrt().max(1e-3)
+        ax_fit = (hzx[j] / (hzt[j] - ey).max(1e-9)).sqrt().max(1e-3)
+        axs[j], ays[j] = across.where(ax_fit, axs[j]), along.where(ay_fit, ays[j])
     # The weights: w0_j exact for lobe j alone, then one multiplicative pass, w_k = w0_k m_k / S_k with
     # S_k = sum_j w0_j B_j(P_k) (B_j: lobe j's Beckmann eval, P_k: ridge point k). Cycles' SVM stack holds
     # 255 floats, so the sums go column by column (lobe j's frame values die with its column) and the
@@ -258,7 +291,9 @@ def _band_lobes(b, eta, beta, t_o, u, wo_l, nominal, frame, colour):
         glossy = b.node("ShaderNodeBsdfGlossy", distribution="BECKMANN")
         # Glossy (Cycles SVM): alpha along Tangent = r^2 (1 - A), across = r^2 / (1 - A).
         b.link((axs[j] * ays[j]).sqrt().sqrt().v, glossy.inputs["Roughness"])
-        b.link((1.0 - (axs[j] / ays[j]).sqrt()).clamp(0.0, 0.99).v, glossy.inputs["Anisotropy"])
+        # negative anisotropy (Cycles): alpha along Tangent = r^2 / (1 + A), across = r^2 (1 + A)
+        ratio = (axs[j] / ays[j]).sqrt()
+        b.link(ratio.lt(1.0).where(1.0 - ratio, 1.0 / ratio - 1.0).clamp(-0.99, 0.99).v, glossy.inputs["Anisotropy"])
         b.link(tng[j].v, glossy.inputs["Tangent"])
         b.link(nrm[j].v, glossy.inputs["Normal"])
         b.link(b.scale(colour, wts[j].v), glossy.inputs["Color"])

@@ -95,7 +95,7 @@ SIDE_LIGHT = ("point az180 el15",)
 def test_fiber_lobe_within_the_models_peak_on_a_sphere(steep_maps, variant):
     """The fiber term alone on the sphere lit from the side at 15 degrees stays near the model's peak.
     Both variants place lobes along the highlight band, each weighted to the model on its ridge: OSL
-    1.07x the probe's brightest, node group (version 10) 1.07x, no firefly pixel in either. The single
+    1.07x the probe's brightest, node group (version 11) 1.08x, no firefly pixel in either. The single
     lobe gave 1.33x and 22 firefly pixels (OSL FiberLobe 0) and 1.39x and 21 (node group version 9, its
     peak capped at the model's largest value for the view)."""
     probe = _renders(steep_maps, "sphere", "probe", SIDE_LIGHT, diffuse_gain=0.0)
@@ -117,10 +117,10 @@ BAND_LIGHTS = ("point az270 el50", "point az225 el15", "point az90 el50")
 @pytest.mark.parametrize("shape", ["cylinder", "plank"])
 def test_fiber_lobes_follow_the_model_under_any_light(steep_maps, shape, variant):
     """The fiber term alone (lobes along the highlight band: the OSL's FiberLobe 1, the node group's
-    version 10) against the exact probe on curved objects, under lights away from the rig's ring: rel
+    version 10 on) against the exact probe on curved objects, under lights away from the rig's ring: rel
     RMSE over the three lights <= 0.15 (the issue's target) and no pixel above 1.5x the probe's
     brightest. Measured here: OSL cylinder 0.046, plank 0.078, brightest 1.03x / 1.04x; node group
-    (5 lobes) 0.060 and 0.116, 1.10x / 1.01x. The single lobe fitted at the ring fails it: the OSL's
+    (5 lobes, version 11) 0.063 and 0.087, 1.10x / 0.99x. The single lobe fitted at the ring fails it: the OSL's
     FiberLobe 0 0.61 and 0.71, the node group's version 9 0.600 and 0.710."""
     probe = _renders(steep_maps, shape, "probe", BAND_LIGHTS, diffuse_gain=0.0)
     assert all(image.max() > 0 for image in probe.values()), "the probe sees no light: the scene is wrong"
@@ -131,3 +131,24 @@ def test_fiber_lobes_follow_the_model_under_any_light(steep_maps, shape, variant
     peak = max(float(rendered[n].max()) / float(probe[n].max()) for n in BAND_LIGHTS)
     assert rel <= 0.15, f"{variant} fiber lobes on the {shape}: rel RMSE {rel:.3f} against the probe"
     assert peak <= 1.5, f"{variant} fiber lobes on the {shape}: brightest pixel {peak:.3g}x the probe's"
+
+
+RIM_LIGHT = ("point az135 el15",)
+
+
+@pytest.mark.parametrize("variant", ["osl", "node_group"])
+def test_no_fiber_light_on_the_terminator(steep_maps, variant):
+    """The fiber term alone on the sphere under a low light from behind, so the top silhouette sees the
+    camera and the light both at grazing angles: no firefly pixel (above 3x the probe there and above
+    the probe's brightest). A Beckmann lobe's tail does not fall with T(wi) wi_z toward the horizon as
+    the model does; the node group narrows each lobe on its horizon side to the model's falloff (the
+    horizon fit, version 11). Measured here: none in either variant (brightest pixel 1.86x the probe's
+    in the OSL, 1.56x in the node group); the node group's version 10 left 2 such pixels."""
+    probe = _renders(steep_maps, "sphere", "probe", RIM_LIGHT, diffuse_gain=0.0)
+    rendered = _renders(steep_maps, "sphere", variant, RIM_LIGHT, diffuse_gain=0.0)
+    for name in RIM_LIGHT:
+        p, r = probe[name], rendered[name]
+        assert p.max() > 0 and np.isfinite(r).all()
+        fireflies = int(np.sum((r > 3.0 * p) & (r > p.max())))
+        assert fireflies == 0, (f"{variant}, fiber only, {name}: {fireflies} pixels above 3x the probe and its "
+                                f"brightest ({float(r.max()) / float(p.max()):.3g}x)")

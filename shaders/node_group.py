@@ -21,9 +21,10 @@ VERSION = 11
 # of meridians where the highlight cone is below the surface, Newton steps on the model and on the cone.
 BAND_LOBES = 5      # the OSL's 7 would not fit Cycles' SVM stack (255 floats): docs/shaders.md
 BAND_MAX_ALPHA = 0.7
-BAND_OVERLAP = 0.8
+BAND_OVERLAP = 0.9
 BAND_SPAN = 0.6
-BAND_NEWTON = 4
+BAND_NEWTON = 3
+BAND_NEWTON_EEVEE = 2  # and no horizon fit: EEVEE's uniform block (64 KiB) holds no more (docs/shaders.md)
 BAND_NEWTON_STEP = 0.2  # rad, the most one Newton step on the model moves
 BAND_CONE = 2
 # The horizon fit (_band_lobes) at grazing views: in full where wo_z < HORIZON_VIEW, off above HORIZON_VIEW_END.
@@ -90,9 +91,10 @@ def _model_log_body(b, v):
     return {"Log": Scalar(b, 0.0).lt(z).where(value.max(LOG_FLOOR), LOG_FLOOR)}
 
 
-def _lobe_body(b, v):
+def _lobe_body(b, v, newton=BAND_NEWTON, horizon=True):
     """One meridian of the band (the OSL's loop body over j): the ridge point P, the lobe's normal N
-    and tangent T, its alpha across, and the model at P (0: no lobe)."""
+    and tangent T, its alpha across, the model at P (0: no lobe), and with ``horizon`` the horizon
+    fit's values (_band_lobes)."""
     S = lambda value: Scalar(b, value)  # noqa: E731
     log_group = subgroup(".Woodscan Band Log", VERSION, [("W", _V)] + _MODEL_IN, [("Log", _F)], _model_log_body)
     common = {k: v[k] for k, _ in _MODEL_IN}
@@ -117,7 +119,7 @@ def _lobe_body(b, v):
         dg = (_s_dot_u(on(th + 0.01), u, eta) - _s_dot_u(on(th - 0.01), u, eta)) / 0.02
         step = (g0 / (dg.abs().max(1e-6) * (S(0.0).lt(dg) * 2.0 - 1.0))).clamp(-0.3, 0.3)
         th = (th - S(1e-6).lt(dg.abs()) * step).clamp(lo + 0.01, hi - 0.01)
-    for _ in range(BAND_NEWTON):
+    for _ in range(newton):
         f0, fp, fm = model_log(on(th)), model_log(on(th + 0.01)), model_log(on(th - 0.01))
         c2 = (fp + fm - 2.0 * f0) / 1e-4
         step = ((fp - fm) / 0.02 / c2).clamp(-BAND_NEWTON_STEP, BAND_NEWTON_STEP)
@@ -149,6 +151,11 @@ def _lobe_body(b, v):
     use = S(1e-12).lt(s2) * lr.lt(-1e-3)
     a_x = use.where((s2 / (-lr)).sqrt().clamp(1e-3, BAND_MAX_ALPHA),
                     (math.sqrt(2.0) * ds.abs() * sig).clamp(1e-3, BAND_MAX_ALPHA))
+    fx, fy, fz = v["FX"], v["FY"], v["FZ"]
+    world = lambda a: (fx * a.xyz()[0] + fy * a.xyz()[1] + fz * a.xyz()[2]).normalize()  # noqa: E731
+    out = {"N": world(n_j), "T": world(t_j), "AlphaX": a_x, "Model": valid * l0.exp()}
+    if not horizon:
+        return out
     # Toward the horizon: the model at Q, halfway (in angle) from P to the horizon point below it, and Q's
     # half-vector slopes in the lobe's frame, for the lobe's widths (_band_lobes: the horizon fit).
     px_, py_, _ = w.xyz()
@@ -157,12 +164,10 @@ def _lobe_body(b, v):
     hn = hq.dot(n_j)
     y_j = n_j.cross(t_j)
     reach_q = S(1e-3).lt(hn)
-    fx, fy, fz = v["FX"], v["FY"], v["FZ"]
-    world = lambda a: (fx * a.xyz()[0] + fy * a.xyz()[1] + fz * a.xyz()[2]).normalize()  # noqa: E731
-    return {"N": world(n_j), "T": world(t_j), "AlphaX": a_x, "Model": valid * l0.exp(),
-            "HzX": (hq.dot(t_j) / hn.max(1e-3)).sq(), "HzY": (hq.dot(y_j) / hn.max(1e-3)).sq(),
-            "HzT": reach_q * ((HORIZON_VIEW_END - wo.xyz()[2]) / (HORIZON_VIEW_END - HORIZON_VIEW)).clamp(0.0, 1.0)
-            * (l0 - model_log(q)).max(0.0)}
+    out.update(HzX=(hq.dot(t_j) / hn.max(1e-3)).sq(), HzY=(hq.dot(y_j) / hn.max(1e-3)).sq(),
+               HzT=reach_q * ((HORIZON_VIEW_END - wo.xyz()[2]) / (HORIZON_VIEW_END - HORIZON_VIEW)).clamp(0.0, 1.0)
+               * (l0 - model_log(q)).max(0.0))
+    return out
 
 
 def _pair_body(b, v):
@@ -190,19 +195,22 @@ def _pair_body(b, v):
 _PAIR_IN = [("Nk", _V), ("Nj", _V), ("Tj", _V), ("Wo", _V), ("AX", _F), ("AY", _F)]
 
 
-def _band_lobes(b, eta, beta, t_o, u, wo_l, nominal, frame, colour):
+def _band_lobes(b, eta, beta, t_o, u, wo_l, nominal, frame, colour, eevee=False):
     """The fiber term: BAND_LOBES Beckmann lobes along the model's highlight band, as the OSL's
     FiberLobe 1 (comments there), in sub-groups (".Woodscan Band ..."), made to fit Cycles' SVM stack
     of 255 floats (docs/shaders.md): 5 lobes (the OSL: 7), each ridge started at the linearised cone's
     crossing of its meridian (BAND_CONE Newton steps on the exact cone, then BAND_NEWTON on the model;
     the OSL scans the meridian), and the weights by one multiplicative pass (the OSL: Gauss-Seidel
-    sweeps). Vectors are in the sample frame; returns the shader socket of their sum."""
-    lobe_group = subgroup(".Woodscan Band Lobe", VERSION,
+    sweeps). ``eevee``: BAND_NEWTON_EEVEE steps and no horizon fit, the most EEVEE's uniform block
+    holds. Vectors are in the sample frame; returns the shader socket of their sum."""
+    horizon = not eevee
+    lobe_group = subgroup(".Woodscan Band Lobe EEVEE" if eevee else ".Woodscan Band Lobe", VERSION,
                           [("Ph", _F), ("KC", _F), ("TAxis", _V), ("MX", _V), ("MY", _V), ("Wo", _V), ("FX", _V), ("FY", _V),
                            ("FZ", _V)]
                           + _MODEL_IN,
-                          [("N", _V), ("T", _V), ("AlphaX", _F), ("Model", _F), ("HzX", _F), ("HzY", _F), ("HzT", _F)],
-                          _lobe_body)
+                          [("N", _V), ("T", _V), ("AlphaX", _F), ("Model", _F)]
+                          + ([("HzX", _F), ("HzY", _F), ("HzT", _F)] if horizon else []),
+                          lambda b_, v_: _lobe_body(b_, v_, BAND_NEWTON_EEVEE if eevee else BAND_NEWTON, horizon))
     pair_group = subgroup(".Woodscan Band Pair", VERSION, _PAIR_IN, [("L", _F)], _pair_body)
     S = lambda value: Scalar(b, value)  # noqa: E731
     ux, uy, uz = u.xyz()
@@ -254,8 +262,8 @@ def _band_lobes(b, eta, beta, t_o, u, wo_l, nominal, frame, colour):
     # (wo_z below HORIZON_VIEW, fading out by HORIZON_VIEW_END), where silhouettes and bevels see view and
     # light near the horizon together: at steeper views the narrowed lobes leave gaps along the band
     # (the rig's view: orbit rel RMSE 0.04 -> 0.14, docs/shaders.md).
-    hzx, hzy, hzt = ([lobe[k] for lobe in lobes] for k in ("HzX", "HzY", "HzT"))
-    for j in range(nb):
+    hzx, hzy, hzt = ([lobe.get(k) for lobe in lobes] for k in ("HzX", "HzY", "HzT"))
+    for j in range(nb if horizon else 0):
         ex, ey = hzx[j] / (axs[j] * axs[j]), hzy[j] / (ays[j] * ays[j])
         short = (ex + ey).lt(hzt[j])
         along = short * (1.0 - ey.lt(ex))
@@ -392,9 +400,10 @@ def build_node_group():
 
     # Fiber: Beckmann lobes (Glossy BSDFs) along the highlight band, as woodscan_wood.osl's
     # FiberLobe 1 (comments there), in the sample frame (x = +U, y = +V, z = N).
-    fiber_out = _band_lobes(b, S(eta), S(beta), S(t_o), Vec(b, u), (S(wo_x), S(wo_y), S(b.dot(wo_world, normal))),
-                            S(src["Nominal Incidence"]), (frame_x, frame_y, normal),
-                            b.scale(src["Fiber Color"], src["Fiber Gain"]))
+    band = (S(eta), S(beta), S(t_o), Vec(b, u), (S(wo_x), S(wo_y), S(b.dot(wo_world, normal))), S(src["Nominal Incidence"]),
+            (frame_x, frame_y, normal), b.scale(src["Fiber Color"], src["Fiber Gain"]))
+    fiber_out = _band_lobes(b, *band)
+    fiber_eevee = _band_lobes(b, *band, eevee=True)
 
     # Clear coat: GGX with the dielectric Fresnel at the half vector, as the OSL's dielectric_bsdf: a
     # Principled BSDF with a black base (no diffuse, no metal, no transmission: its specular layer alone),
@@ -418,10 +427,10 @@ def build_node_group():
     b.link(coat_mix.outputs[0], coat.inputs[0])
     b.link(glossy.outputs[0], coat.inputs[1])
 
-    for diffuse_out, out_name in ((body_cycles, "BSDF"), (diffuse_bsdf.outputs[0], "EEVEE BSDF")):
+    for diffuse_out, fiber, out_name in ((body_cycles, fiber_out, "BSDF"), (diffuse_bsdf.outputs[0], fiber_eevee, "EEVEE BSDF")):
         body = b.node("ShaderNodeAddShader")
         b.link(diffuse_out, body.inputs[0])
-        b.link(fiber_out, body.inputs[1])
+        b.link(fiber, body.inputs[1])
         total = b.node("ShaderNodeAddShader")
         b.link(body.outputs[0], total.inputs[0])
         b.link(coat.outputs[0], total.inputs[1])

@@ -145,8 +145,11 @@ def test_osl_material_survives_reload(maps_dir, tmp_path):
 
 
 def test_node_group_renders_in_eevee(maps_dir):
-    """Skipped only where EEVEE cannot start (an empty scene does not render: no GPU context);
-    where it can, any error rendering the node group fails the test."""
+    """The node group in EEVEE: its shader builds (EEVEE renders a material it cannot compile or link
+    in magenta, as it did the band lobes of version 11 before they had their own lighter EEVEE band:
+    "Uniform block node_tree too big (81456/65536)"), and the sample's mean is within 25% of Cycles'
+    (measured: 1%). Skipped only where EEVEE cannot start (an empty scene does not render: no GPU
+    context); where it can, any error rendering the node group fails the test."""
     engine = "BLENDER_EEVEE_NEXT" if "BLENDER_EEVEE_NEXT" in {
         e.identifier for e in bpy.types.RenderSettings.bl_rna.properties["engine"].enum_items} else "BLENDER_EEVEE"
     scene = bpy_support.clean_file()
@@ -157,9 +160,14 @@ def test_node_group_renders_in_eevee(maps_dir):
     except RuntimeError as exc:  # no GPU context at all on this machine
         pytest.skip(f"EEVEE cannot start here: {exc}")
     bpy_support.clean_file()
+    cycles = _render(materials.make_material(maps_dir, "node_group"))
+    bpy_support.clean_file()
     material = materials.make_material(maps_dir, "node_group")
     image = _render(material, engine=engine)
     assert np.isfinite(image).all() and image.max() > 0
+    assert not np.allclose(image, (1.0, 0.0, 1.0), atol=1e-3), "EEVEE could not build the shader: magenta"
+    ratio = float(image.mean()) / float(cycles.mean())
+    assert 0.75 < ratio < 1.33, f"EEVEE's mean is {ratio:.3g}x Cycles'"
 
 
 @pytest.mark.parametrize("missing", ["diffuse.exr", "fiber_direction.exr", "maps.json"])

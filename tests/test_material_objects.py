@@ -120,7 +120,7 @@ def test_fiber_lobes_follow_the_model_under_any_light(steep_maps, shape, variant
     version 10 on) against the exact probe on curved objects, under lights away from the rig's ring: rel
     RMSE over the three lights <= 0.15 (the issue's target) and no pixel above 1.5x the probe's
     brightest. Measured here: OSL cylinder 0.046, plank 0.078, brightest 1.03x / 1.04x; node group
-    (5 lobes, version 11) 0.063 and 0.087, 1.10x / 0.99x. The single lobe fitted at the ring fails it: the OSL's
+    (5 lobes, version 11) 0.075 and 0.098, 1.12x / 0.99x. The single lobe fitted at the ring fails it: the OSL's
     FiberLobe 0 0.61 and 0.71, the node group's version 9 0.600 and 0.710."""
     probe = _renders(steep_maps, shape, "probe", BAND_LIGHTS, diffuse_gain=0.0)
     assert all(image.max() > 0 for image in probe.values()), "the probe sees no light: the scene is wrong"
@@ -143,7 +143,7 @@ def test_no_fiber_light_on_the_terminator(steep_maps, variant):
     the probe's brightest). A Beckmann lobe's tail does not fall with T(wi) wi_z toward the horizon as
     the model does; the node group narrows each lobe on its horizon side to the model's falloff (the
     horizon fit, version 11). Measured here: none in either variant (brightest pixel 1.86x the probe's
-    in the OSL, 1.56x in the node group); the node group's version 10 left 2 such pixels."""
+    in the OSL, 1.32x in the node group); the node group's version 10 left 2 such pixels."""
     probe = _renders(steep_maps, "sphere", "probe", RIM_LIGHT, diffuse_gain=0.0)
     rendered = _renders(steep_maps, "sphere", variant, RIM_LIGHT, diffuse_gain=0.0)
     for name in RIM_LIGHT:

@@ -36,6 +36,12 @@ def overhead_camera(width_m, height_m, distance_m=1.0):
     return camera
 
 
+def eevee_engine():
+    """The render engine identifier of EEVEE in this Blender ("BLENDER_EEVEE_NEXT" in 4.2-4.x, else "BLENDER_EEVEE")."""
+    engines = {e.identifier for e in bpy.types.RenderSettings.bl_rna.properties["engine"].enum_items}
+    return "BLENDER_EEVEE_NEXT" if "BLENDER_EEVEE_NEXT" in engines else "BLENDER_EEVEE"
+
+
 def setup_render(scene, width_px, height_px, engine="CYCLES", samples=1, threads=2):
     """The capture frame's settings (``capture_rig.frame_render_settings``, Cycles' default pixel
     filter) on ``threads`` threads, a black world and every bounce off; with ``engine`` EEVEE,

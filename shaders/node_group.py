@@ -262,14 +262,14 @@ def _band_lobes(b, eta, beta, t_o, u, wo_l, nominal, frame, colour, eevee=False)
     # (wo_z below HORIZON_VIEW, fading out by HORIZON_VIEW_END), where silhouettes and bevels see view and
     # light near the horizon together: at steeper views the narrowed lobes leave gaps along the band
     # (the rig's view: orbit rel RMSE 0.04 -> 0.14, docs/shaders.md).
-    hzx, hzy, hzt = ([lobe.get(k) for lobe in lobes] for k in ("HzX", "HzY", "HzT"))
-    for j in range(nb if horizon else 0):
-        ex, ey = hzx[j] / (axs[j] * axs[j]), hzy[j] / (ays[j] * ays[j])
-        short = (ex + ey).lt(hzt[j])
+    for j, lobe in enumerate(lobes if horizon else ()):
+        hzx, hzy, hzt = lobe["HzX"], lobe["HzY"], lobe["HzT"]
+        ex, ey = hzx / (axs[j] * axs[j]), hzy / (ays[j] * ays[j])
+        short = (ex + ey).lt(hzt)
         along = short * (1.0 - ey.lt(ex))
         across = short - along
-        ay_fit = (hzy[j] / (hzt[j] - ex).max(1e-9)).sqrt().max(1e-3)
-        ax_fit = (hzx[j] / (hzt[j] - ey).max(1e-9)).sqrt().max(1e-3)
+        ay_fit = (hzy / (hzt - ex).max(1e-9)).sqrt().max(1e-3)
+        ax_fit = (hzx / (hzt - ey).max(1e-9)).sqrt().max(1e-3)
         axs[j], ays[j] = across.where(ax_fit, axs[j]), along.where(ay_fit, ays[j])
     # The weights: w0_j exact for lobe j alone, then one multiplicative pass, w_k = w0_k m_k / S_k with
     # S_k = sum_j w0_j B_j(P_k) (B_j: lobe j's Beckmann eval, P_k: ridge point k). Cycles' SVM stack holds

@@ -150,8 +150,7 @@ def test_node_group_renders_in_eevee(maps_dir):
     "Uniform block node_tree too big (81456/65536)"), and the sample's mean is within 25% of Cycles'
     (tests/bench/eevee_compile.py: 0.4% and 11% below it under its two lights). Skipped only where EEVEE cannot start (an empty scene does not render: no GPU
     context); where it can, any error rendering the node group fails the test."""
-    engine = "BLENDER_EEVEE_NEXT" if "BLENDER_EEVEE_NEXT" in {
-        e.identifier for e in bpy.types.RenderSettings.bl_rna.properties["engine"].enum_items} else "BLENDER_EEVEE"
+    engine = wscene.eevee_engine()
     scene = bpy_support.clean_file()
     wscene.setup_render(scene, 4, 4, engine=engine)
     wscene.overhead_camera(SIZE * PITCH, SIZE * PITCH)

@@ -30,18 +30,13 @@ from shaders import materials  # noqa: E402
 LIGHTS = ((0.1, 0.0, 0.06), (-0.08, 0.05, 0.1))
 
 
-def eevee_engine():
-    engines = {e.identifier for e in bpy.types.RenderSettings.bl_rna.properties["engine"].enum_items}
-    return "BLENDER_EEVEE_NEXT" if "BLENDER_EEVEE_NEXT" in engines else "BLENDER_EEVEE"
-
-
 def main():
     result = {}
     with tempfile.TemporaryDirectory(prefix="woodscan-eevee-") as tmp:
         maps = Path(tmp) / "maps"
         formats.write_maps(synth.synthesize(synth.NOISE_PRESETS.get("tilted", "tilted"), seed=1, width=16, height=16,
                                             pixel_pitch_m=1e-3), maps)
-        for engine in ("CYCLES", eevee_engine()):
+        for engine in ("CYCLES", wscene.eevee_engine()):
             runs = []
             for position in LIGHTS:
                 scene = bpy_support.clean_file()

@@ -16,7 +16,7 @@ from .node_builder import NodeBuilder, Scalar, Vec, call, new_socket as _new_soc
 NODE_GROUP_NAME = "Woodscan Wood BSDF"
 # Angles (degrees from the normal) of the Toon BSDF segments that make the Cycles diffuse.
 TOON_NODES = (0, 20, 40, 55, 65, 75, 82, 90)
-VERSION = 11
+VERSION = 12
 # The fiber band (as the OSL's FiberLobe 1): lobes, the widest alpha, the overlap of neighbours, the span
 # of meridians where the highlight cone is below the surface, Newton steps on the model and on the cone.
 BAND_LOBES = 5      # the OSL's 7 would not fit Cycles' SVM stack (255 floats): docs/shaders.md
@@ -27,6 +27,9 @@ BAND_NEWTON = 3
 BAND_NEWTON_EEVEE = 2  # and no horizon fit: EEVEE's uniform block (64 KiB) holds no more (docs/shaders.md)
 BAND_NEWTON_STEP = 0.2  # rad, the most one Newton step on the model moves
 BAND_CONE = 2
+# The weights' sums S_k take the lobes up to BAND_REACH places from k: with all 5, the far lobes' tails
+# lowered the weights (flat sample rel RMSE 0.0424 against 0.0409, NumPy, docs/shaders.md).
+BAND_REACH = 1
 # The horizon fit (_band_lobes) at grazing views: in full where wo_z < HORIZON_VIEW, off above HORIZON_VIEW_END.
 HORIZON_VIEW = 0.5
 HORIZON_VIEW_END = 0.7
@@ -91,16 +94,17 @@ def _model_log_body(b, v):
     return {"Log": Scalar(b, 0.0).lt(z).where(value.max(LOG_FLOOR), LOG_FLOOR)}
 
 
-def _lobe_body(b, v, newton=BAND_NEWTON, horizon=True):
+def _lobe_body(b, v):
     """One meridian of the band (the OSL's loop body over j): the ridge point P, the lobe's normal N
-    and tangent T, its alpha across, the model at P (0: no lobe), and with ``horizon`` the horizon
-    fit's values (_band_lobes)."""
+    and tangent T, its alpha across, the model at P (0: no lobe) and the horizon fit's values
+    (_band_lobes); the same for EEVEE (suffix "E"), from the ridge point after BAND_NEWTON_EEVEE of the
+    BAND_NEWTON steps and without the horizon fit; and "Th2", the meridian angle after those steps
+    (what the next lobe waits for)."""
     S = lambda value: Scalar(b, value)  # noqa: E731
     log_group = subgroup(".Woodscan Band Log", VERSION, [("W", _V)] + _MODEL_IN, [("Log", _F)], _model_log_body)
     common = {k: v[k] for k, _ in _MODEL_IN}
     model_log = lambda w: call(b, log_group, W=w, **common)["Log"]  # noqa: E731
-    t_axis, wo, u, eta, beta, psi_o_in = v["TAxis"], v["Wo"], v["U"], v["Eta"], v["Beta"], v["PsiO"]
-    ux, uy, uz = u.xyz()
+    t_axis, u, eta, psi_o_in = v["TAxis"], v["U"], v["Eta"], v["PsiO"]
     ph = v["Ph"]
     mer = v["MX"] * ph.cos() + v["MY"] * ph.sin()
     tz, mz = t_axis.xyz()[2], mer.xyz()[2]
@@ -119,11 +123,26 @@ def _lobe_body(b, v, newton=BAND_NEWTON, horizon=True):
         dg = (_s_dot_u(on(th + 0.01), u, eta) - _s_dot_u(on(th - 0.01), u, eta)) / 0.02
         step = (g0 / (dg.abs().max(1e-6) * (S(0.0).lt(dg) * 2.0 - 1.0))).clamp(-0.3, 0.3)
         th = (th - S(1e-6).lt(dg.abs()) * step).clamp(lo + 0.01, hi - 0.01)
-    for _ in range(newton):
+    th_eevee = th
+    for step in range(BAND_NEWTON):
         f0, fp, fm = model_log(on(th)), model_log(on(th + 0.01)), model_log(on(th - 0.01))
         c2 = (fp + fm - 2.0 * f0) / 1e-4
-        step = ((fp - fm) / 0.02 / c2).clamp(-BAND_NEWTON_STEP, BAND_NEWTON_STEP)
-        th = (th - c2.lt(0.0) * step).clamp(lo, hi)
+        move = ((fp - fm) / 0.02 / c2).clamp(-BAND_NEWTON_STEP, BAND_NEWTON_STEP)
+        th = (th - c2.lt(0.0) * move).clamp(lo, hi)
+        if step + 1 == BAND_NEWTON_EEVEE:
+            th_eevee = th
+    out = _ridge_lobe(b, v, on, model_log, th, rz, horizon=True)
+    out.update({f"{key}E": value for key, value in _ridge_lobe(b, v, on, model_log, th_eevee, rz, horizon=False).items()})
+    out["Th2"] = th_eevee
+    return out
+
+
+def _ridge_lobe(b, v, on, model_log, th, rz, horizon):
+    """_lobe_body's lobe at the ridge point on(th) of the meridian: N, T, AlphaX, Model, and with
+    ``horizon`` the horizon fit's HzX, HzY, HzT."""
+    S = lambda value: Scalar(b, value)  # noqa: E731
+    wo, u, eta, beta = v["Wo"], v["U"], v["Eta"], v["Beta"]
+    ux, uy, uz = u.xyz()
     w = on(th)
     n_j = (w + wo).normalize()
     x, y, _ = w.xyz()
@@ -195,23 +214,24 @@ def _pair_body(b, v):
 _PAIR_IN = [("Nk", _V), ("Nj", _V), ("Tj", _V), ("Wo", _V), ("AX", _F), ("AY", _F)]
 
 
-def _band_lobes(b, eta, beta, t_o, u, wo_l, nominal, frame, colour, eevee=False):
+def _band_lobes(b, eta, beta, t_o, u, wo_l, nominal, frame, colour):
     """The fiber term: BAND_LOBES Beckmann lobes along the model's highlight band, as the OSL's
     FiberLobe 1 (comments there), in sub-groups (".Woodscan Band ..."), made to fit Cycles' SVM stack
     of 255 floats (docs/shaders.md): 5 lobes (the OSL: 7), each ridge started at the linearised cone's
     crossing of its meridian (BAND_CONE Newton steps on the exact cone, then BAND_NEWTON on the model;
     the OSL scans the meridian), and the weights by one multiplicative pass (the OSL: Gauss-Seidel
-    sweeps). ``eevee``: BAND_NEWTON_EEVEE steps and no horizon fit, the most EEVEE's uniform block
-    holds. Vectors are in the sample frame; returns the shader socket of their sum."""
-    horizon = not eevee
-    lobe_group = subgroup(".Woodscan Band Lobe EEVEE" if eevee else ".Woodscan Band Lobe", VERSION,
+    sweeps). Vectors are in the sample frame; returns the shader sockets of their sum for Cycles and for
+    EEVEE: EEVEE's lobes stop after BAND_NEWTON_EEVEE steps and have no horizon fit, the most EEVEE's
+    uniform block holds. Both come from the same lobe group nodes: Blender 5.0 inlines, for Cycles,
+    every node that any Material Output needs (the EEVEE one too), and a band of EEVEE's own cost
+    Cycles about 2 s of sync per render (docs/shaders.md)."""
+    lobe_group = subgroup(".Woodscan Band Lobe", VERSION,
                           [("Ph", _F), ("KC", _F), ("TAxis", _V), ("MX", _V), ("MY", _V), ("Wo", _V), ("FX", _V), ("FY", _V),
                            ("FZ", _V)]
                           + _MODEL_IN,
-                          [("N", _V), ("T", _V), ("AlphaX", _F), ("Model", _F)]
-                          + ([("HzX", _F), ("HzY", _F), ("HzT", _F)] if horizon else []),
-                          lambda b_, v_: _lobe_body(b_, v_, BAND_NEWTON_EEVEE if eevee else BAND_NEWTON, horizon))
-    pair_group = subgroup(".Woodscan Band Pair", VERSION, _PAIR_IN, [("L", _F)], _pair_body)
+                          [("N", _V), ("T", _V), ("AlphaX", _F), ("Model", _F), ("HzX", _F), ("HzY", _F), ("HzT", _F),
+                           ("NE", _V), ("TE", _V), ("AlphaXE", _F), ("ModelE", _F), ("Th2", _F)],
+                          _lobe_body)
     S = lambda value: Scalar(b, value)  # noqa: E731
     ux, uy, uz = u.xyz()
     wo = Vec.of(b, *wo_l)
@@ -243,7 +263,18 @@ def _band_lobes(b, eta, beta, t_o, u, wo_l, nominal, frame, colour, eevee=False)
     lobes = []
     for j in range(nb):
         ph = ph_max * (2.0 * (j + 0.5) / nb - 1.0)
-        lobes.append(call(b, lobe_group, Ph=ph if not lobes else ph + zero(lobes[-1]["Model"]), **common))
+        lobes.append(call(b, lobe_group, Ph=ph if not lobes else ph + zero(lobes[-1]["Th2"]), **common))
+    return (_band_sum(b, lobes, True, wo_world, colour, zero),
+            _band_sum(b, [{key: lobe[f"{key}E"] for key in ("N", "T", "AlphaX", "Model")} for lobe in lobes], False,
+                      wo_world, colour, zero))
+
+
+def _band_sum(b, lobes, horizon, wo_world, colour, zero):
+    """The shader socket of the band's lobes ``lobes`` ({"N", "T", "AlphaX", "Model"} and, with
+    ``horizon``, the horizon fit's "HzX", "HzY", "HzT"), their weights solved (_band_lobes)."""
+    S = lambda value: Scalar(b, value)  # noqa: E731
+    nb = len(lobes)
+    pair_group = subgroup(".Woodscan Band Pair", VERSION, _PAIR_IN, [("L", _F)], _pair_body)
     nrm, tng, axs, mods = ([lobe[k] for lobe in lobes] for k in ("N", "T", "AlphaX", "Model"))
     ays = []
     for j in range(nb):
@@ -272,7 +303,7 @@ def _band_lobes(b, eta, beta, t_o, u, wo_l, nominal, frame, colour, eevee=False)
         ax_fit = (hzx / (hzt - ey).max(1e-9)).sqrt().max(1e-3)
         axs[j], ays[j] = across.where(ax_fit, axs[j]), along.where(ay_fit, ays[j])
     # The weights: w0_j exact for lobe j alone, then one multiplicative pass, w_k = w0_k m_k / S_k with
-    # S_k = sum_j w0_j B_j(P_k) (B_j: lobe j's Beckmann eval, P_k: ridge point k). Cycles' SVM stack holds
+    # S_k = sum_j w0_j B_j(P_k) over |j - k| <= BAND_REACH (B_j: lobe j's Beckmann eval, P_k: ridge point k). Cycles' SVM stack holds
     # 255 floats, so the sums go column by column (lobe j's frame values die with its column) and the
     # matrix is never held; a zero made from w0_j keeps Cycles from merging the evals' per-ridge-point
     # nodes across columns, which would keep them alive from the first column to the last.
@@ -287,7 +318,7 @@ def _band_lobes(b, eta, beta, t_o, u, wo_l, nominal, frame, colour, eevee=False)
         w0[j] = S(1e-8).lt(b_jj) * mods[j] / b_jj.max(1e-8)  # 0 where the lobe cannot reach its own point
         one_j = 1.0 + zero(w0[j])  # a Scale by it, not an Add of a float to a vector: Cycles' conversion
         # nodes come last in its compile order, and all that hangs on them would wait for them
-        for k in range(nb):
+        for k in range(max(j - BAND_REACH, 0), min(j + BAND_REACH + 1, nb)):
             term = w0[j] * (b_jj if k == j else pair(j, nrm[k] * one_j))
             sums[k] = term if sums[k] is None else sums[k] + term
     # Cycles compiles a closure's inputs as it reaches the closure: were lobe 1's weight to need only
@@ -402,8 +433,7 @@ def build_node_group():
     # FiberLobe 1 (comments there), in the sample frame (x = +U, y = +V, z = N).
     band = (S(eta), S(beta), S(t_o), Vec(b, u), (S(wo_x), S(wo_y), S(b.dot(wo_world, normal))), S(src["Nominal Incidence"]),
             (frame_x, frame_y, normal), b.scale(src["Fiber Color"], src["Fiber Gain"]))
-    fiber_out = _band_lobes(b, *band)
-    fiber_eevee = _band_lobes(b, *band, eevee=True)
+    fiber_out, fiber_eevee = _band_lobes(b, *band)
 
     # Clear coat: GGX with the dielectric Fresnel at the half vector, as the OSL's dielectric_bsdf: a
     # Principled BSDF with a black base (no diffuse, no metal, no transmission: its specular layer alone),

@@ -36,6 +36,26 @@ def overhead_camera(width_m, height_m, distance_m=1.0):
     return camera
 
 
+def small_scan(folder, size_px=16):
+    """A size_px x size_px synthetic scan (the noise generator's steep "tilted" preset, 1 mm pixels)
+    written to ``folder`` unless it is there already; returns ``folder``."""
+    from fitter import formats
+    from fitter.sim import synth
+    folder = Path(folder)
+    if not (folder / "maps.json").exists():
+        formats.write_maps(synth.synthesize(synth.NOISE_PRESETS.get("tilted", "tilted"), seed=1, width=size_px,
+                                            height=size_px, pixel_pitch_m=1e-3), folder)
+    return folder
+
+
+def lit_sample(material, size_m, light_position_m):
+    """The sample plane of size_m x size_m with ``material``, the overhead camera framing it and one
+    white point light at ``light_position_m``."""
+    sample_plane(size_m, size_m, material)
+    overhead_camera(size_m, size_m)
+    point_light(light_position_m, (1.0, 1.0, 1.0))
+
+
 def eevee_engine():
     """The render engine identifier of EEVEE in this Blender ("BLENDER_EEVEE_NEXT" in 4.2-4.x, else "BLENDER_EEVEE")."""
     engines = {e.identifier for e in bpy.types.RenderSettings.bl_rna.properties["engine"].enum_items}

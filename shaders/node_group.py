@@ -98,8 +98,8 @@ def _lobe_body(b, v):
     """One meridian of the band (the OSL's loop body over j): the ridge point P, the lobe's normal N
     and tangent T, its alpha across, the model at P (0: no lobe) and the horizon fit's values
     (_band_lobes); the same for EEVEE (suffix "E"), from the ridge point after BAND_NEWTON_EEVEE of the
-    BAND_NEWTON steps and without the horizon fit; and "Th2", the meridian angle after those steps
-    (what the next lobe waits for)."""
+    BAND_NEWTON steps and without the horizon fit; and "ThE", the meridian angle after those steps
+    (what the next lobe waits for: both engines compute it)."""
     S = lambda value: Scalar(b, value)  # noqa: E731
     log_group = subgroup(".Woodscan Band Log", VERSION, [("W", _V)] + _MODEL_IN, [("Log", _F)], _model_log_body)
     common = {k: v[k] for k, _ in _MODEL_IN}
@@ -133,7 +133,7 @@ def _lobe_body(b, v):
             th_eevee = th
     out = _ridge_lobe(b, v, on, model_log, th, rz, horizon=True)
     out.update({f"{key}E": value for key, value in _ridge_lobe(b, v, on, model_log, th_eevee, rz, horizon=False).items()})
-    out["Th2"] = th_eevee
+    out["ThE"] = th_eevee
     return out
 
 
@@ -230,7 +230,7 @@ def _band_lobes(b, eta, beta, t_o, u, wo_l, nominal, frame, colour):
                            ("FZ", _V)]
                           + _MODEL_IN,
                           [("N", _V), ("T", _V), ("AlphaX", _F), ("Model", _F), ("HzX", _F), ("HzY", _F), ("HzT", _F),
-                           ("NE", _V), ("TE", _V), ("AlphaXE", _F), ("ModelE", _F), ("Th2", _F)],
+                           ("NE", _V), ("TE", _V), ("AlphaXE", _F), ("ModelE", _F), ("ThE", _F)],
                           _lobe_body)
     S = lambda value: Scalar(b, value)  # noqa: E731
     ux, uy, uz = u.xyz()
@@ -257,13 +257,14 @@ def _band_lobes(b, eta, beta, t_o, u, wo_l, nominal, frame, colour):
     wo_world = (Vec(b, fx) * wo_l[0] + Vec(b, fy) * wo_l[1] + Vec(b, fz) * wo_l[2])
     common = dict(KC=k_c, TAxis=t_axis, MX=m_x, MY=m_y, Wo=wo, FX=fx, FY=fy, FZ=fz, U=u, PsiO=psi_o, Eta=eta, Beta=beta, To=t_o)
     # Cycles' SVM compiles every node whose inputs are ready, in id order: each lobe waits for the one
-    # before by a zero made from its result (not constant-folded), so that lobes are not computed side
-    # by side on the stack.
+    # before by a zero made from its ridge angle after the EEVEE steps (not constant-folded; a value
+    # only Cycles uses would pull the Cycles lobes into EEVEE's shader), so that lobes are not
+    # computed side by side on the stack.
     zero = lambda x: x.min(0.0).max(0.0)  # noqa: E731
     lobes = []
     for j in range(nb):
         ph = ph_max * (2.0 * (j + 0.5) / nb - 1.0)
-        lobes.append(call(b, lobe_group, Ph=ph if not lobes else ph + zero(lobes[-1]["Th2"]), **common))
+        lobes.append(call(b, lobe_group, Ph=ph if not lobes else ph + zero(lobes[-1]["ThE"]), **common))
     return (_band_sum(b, lobes, True, wo_world, colour, zero),
             _band_sum(b, [{key: lobe[f"{key}E"] for key in ("N", "T", "AlphaX", "Model")} for lobe in lobes], False,
                       wo_world, colour, zero))

@@ -95,7 +95,7 @@ SIDE_LIGHT = ("point az180 el15",)
 def test_fiber_lobe_within_the_models_peak_on_a_sphere(steep_maps, variant):
     """The fiber term alone on the sphere lit from the side at 15 degrees stays near the model's peak.
     Both variants place lobes along the highlight band, each weighted to the model on its ridge: OSL
-    1.07x the probe's brightest, node group (version 11) 1.08x, no firefly pixel in either. The single
+    1.07x the probe's brightest, node group (version 12) 1.10x, no firefly pixel in either. The single
     lobe gave 1.33x and 22 firefly pixels (OSL FiberLobe 0) and 1.39x and 21 (node group version 9, its
     peak capped at the model's largest value for the view)."""
     probe = _renders(steep_maps, "sphere", "probe", SIDE_LIGHT, diffuse_gain=0.0)
@@ -120,7 +120,7 @@ def test_fiber_lobes_follow_the_model_under_any_light(steep_maps, shape, variant
     version 10 on) against the exact probe on curved objects, under lights away from the rig's ring: rel
     RMSE over the three lights <= 0.15 (the issue's target) and no pixel above 1.5x the probe's
     brightest. Measured here: OSL cylinder 0.046, plank 0.078, brightest 1.03x / 1.04x; node group
-    (5 lobes, version 11) 0.075 and 0.098, 1.12x / 0.99x. The single lobe fitted at the ring fails it: the OSL's
+    (5 lobes, version 12) 0.077 and 0.103, 1.12x / 0.99x. The single lobe fitted at the ring fails it: the OSL's
     FiberLobe 0 0.61 and 0.71, the node group's version 9 0.600 and 0.710."""
     probe = _renders(steep_maps, shape, "probe", BAND_LIGHTS, diffuse_gain=0.0)
     assert all(image.max() > 0 for image in probe.values()), "the probe sees no light: the scene is wrong"
@@ -143,7 +143,7 @@ def test_no_fiber_light_on_the_terminator(steep_maps, variant):
     the probe's brightest). A Beckmann lobe's tail does not fall with T(wi) wi_z toward the horizon as
     the model does; the node group narrows each lobe on its horizon side to the model's falloff (the
     horizon fit, version 11). Measured here: none in either variant (brightest pixel 1.86x the probe's
-    in the OSL, 1.32x in the node group); the node group's version 10 left 2 such pixels."""
+    in the OSL, 1.36x in the node group, version 12); the node group's version 10 left 2 such pixels."""
     probe = _renders(steep_maps, "sphere", "probe", RIM_LIGHT, diffuse_gain=0.0)
     rendered = _renders(steep_maps, "sphere", variant, RIM_LIGHT, diffuse_gain=0.0)
     for name in RIM_LIGHT:

@@ -148,7 +148,7 @@ def test_node_group_renders_in_eevee(maps_dir):
     """The node group in EEVEE: its shader builds (EEVEE renders a material it cannot compile or link
     in magenta, as it did the band lobes of version 11 before EEVEE took its lighter ones:
     "Uniform block node_tree too big (81456/65536)"), and the sample's mean is within 25% of Cycles'
-    (tests/bench/eevee_compile.py: 0.4% and 11% below it under its two lights). Skipped only where EEVEE cannot start (an empty scene does not render: no GPU
+    (tests/bench/eevee_compile.py: 0.4% and 14% below it under its two lights, version 12). Skipped only where EEVEE cannot start (an empty scene does not render: no GPU
     context); where it can, any error rendering the node group fails the test."""
     engine = wscene.eevee_engine()
     scene = bpy_support.clean_file()

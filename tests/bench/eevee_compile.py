@@ -22,8 +22,6 @@ import bpy_support  # noqa: E402,F401 - before bpy (the OSL recipe)
 import bpy  # noqa: E402
 import numpy as np  # noqa: E402
 
-from fitter import formats  # noqa: E402
-from fitter.sim import synth  # noqa: E402
 from lab import blender_scene as wscene  # noqa: E402
 from shaders import materials  # noqa: E402
 
@@ -33,18 +31,14 @@ LIGHTS = ((0.1, 0.0, 0.06), (-0.08, 0.05, 0.1))
 def main():
     result = {}
     with tempfile.TemporaryDirectory(prefix="woodscan-eevee-") as tmp:
-        maps = Path(tmp) / "maps"
-        formats.write_maps(synth.synthesize(synth.NOISE_PRESETS.get("tilted", "tilted"), seed=1, width=16, height=16,
-                                            pixel_pitch_m=1e-3), maps)
+        maps = wscene.small_scan(Path(tmp) / "maps")
         for engine in ("CYCLES", wscene.eevee_engine()):
             runs = []
             for position in LIGHTS:
                 scene = bpy_support.clean_file()
                 wscene.setup_render(scene, 16, 16, engine=engine)
                 material = materials.make_material(maps, "node_group", normal_map=False)
-                wscene.sample_plane(0.016, 0.016, material)
-                wscene.overhead_camera(0.016, 0.016)
-                wscene.point_light(position, (1.0, 1.0, 1.0))
+                wscene.lit_sample(material, 0.016, position)
                 started = time.time()
                 image = np.asarray(wscene.render_array(scene, Path(tmp)))
                 runs.append({"seconds": round(time.time() - started, 2), "mean": round(float(image.mean()), 5)})

@@ -34,15 +34,10 @@ def _child(ballast, variant, derepeat, normal_map, work):
     import bpy_support  # noqa: F401 - before bpy (the OSL recipe)
     import bpy
 
-    from fitter import formats
-    from fitter.sim import synth
     from lab import blender_scene as wscene
     from shaders import materials
 
-    maps = Path(work) / "maps"
-    if not (maps / "maps.json").exists():
-        formats.write_maps(synth.synthesize(synth.NOISE_PRESETS.get("tilted", "tilted"), seed=1, width=16,
-                                            height=16, pixel_pitch_m=1e-3), maps)
+    maps = wscene.small_scan(Path(work) / "maps")
     bpy_support.clean_file()
     scene = bpy.context.scene
     wscene.setup_render(scene, 2, 2)
@@ -82,9 +77,7 @@ def _child(ballast, variant, derepeat, normal_map, work):
         tree.links.new(inner.outputs[0], top.inputs[1])
         tree.links.new(emission(floats[::-1]), top.inputs[2])
         tree.links.new(top.outputs[0], output.inputs["Surface"])
-    wscene.sample_plane(0.016, 0.016, material)
-    wscene.overhead_camera(0.016, 0.016)
-    wscene.point_light((0.1, 0.0, 0.1), (1.0, 1.0, 1.0))
+    wscene.lit_sample(material, 0.016, (0.1, 0.0, 0.1))
     wscene.render_array(scene, Path(work))
 
 

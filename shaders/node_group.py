@@ -260,19 +260,23 @@ def _band_lobes(b, eta, beta, t_o, u, wo_l, nominal, frame, colour):
     # before by a zero made from its ridge angle after the EEVEE steps (not constant-folded; a value
     # only Cycles uses would pull the Cycles lobes into EEVEE's shader), so that lobes are not
     # computed side by side on the stack.
-    zero = lambda x: x.min(0.0).max(0.0)  # noqa: E731
     lobes = []
     for j in range(nb):
         ph = ph_max * (2.0 * (j + 0.5) / nb - 1.0)
-        lobes.append(call(b, lobe_group, Ph=ph if not lobes else ph + zero(lobes[-1]["ThE"]), **common))
-    return (_band_sum(b, lobes, True, wo_world, colour, zero),
-            _band_sum(b, [{key: lobe[f"{key}E"] for key in ("N", "T", "AlphaX", "Model")} for lobe in lobes], False,
-                      wo_world, colour, zero))
+        lobes.append(call(b, lobe_group, Ph=ph if not lobes else ph + _zero(lobes[-1]["ThE"]), **common))
+    return (_band_sum(b, lobes, wo_world, colour),
+            _band_sum(b, [{key: lobe[f"{key}E"] for key in ("N", "T", "AlphaX", "Model")} for lobe in lobes],
+                      wo_world, colour))
 
 
-def _band_sum(b, lobes, horizon, wo_world, colour, zero):
-    """The shader socket of the band's lobes ``lobes`` ({"N", "T", "AlphaX", "Model"} and, with
-    ``horizon``, the horizon fit's "HzX", "HzY", "HzT"), their weights solved (_band_lobes)."""
+def _zero(x):
+    """0 made from x, which Cycles cannot constant-fold: a dependency that orders its SVM compile."""
+    return x.min(0.0).max(0.0)
+
+
+def _band_sum(b, lobes, wo_world, colour):
+    """The shader socket of the band's lobes ``lobes`` ({"N", "T", "AlphaX", "Model"} and, where the
+    horizon fit applies, its "HzX", "HzY", "HzT"), their weights solved (_band_lobes)."""
     S = lambda value: Scalar(b, value)  # noqa: E731
     nb = len(lobes)
     pair_group = subgroup(".Woodscan Band Pair", VERSION, _PAIR_IN, [("L", _F)], _pair_body)
@@ -294,7 +298,7 @@ def _band_sum(b, lobes, horizon, wo_world, colour, zero):
     # (wo_z below HORIZON_VIEW, fading out by HORIZON_VIEW_END), where silhouettes and bevels see view and
     # light near the horizon together: at steeper views the narrowed lobes leave gaps along the band
     # (the rig's view: orbit rel RMSE 0.04 -> 0.14, docs/shaders.md).
-    for j, lobe in enumerate(lobes if horizon else ()):
+    for j, lobe in enumerate(lobes if "HzX" in lobes[0] else ()):
         hzx, hzy, hzt = lobe["HzX"], lobe["HzY"], lobe["HzT"]
         ex, ey = hzx / (axs[j] * axs[j]), hzy / (ays[j] * ays[j])
         short = (ex + ey).lt(hzt)
@@ -317,14 +321,14 @@ def _band_sum(b, lobes, horizon, wo_world, colour, zero):
     for j in range(nb):
         b_jj = pair(j, nrm[j])
         w0[j] = S(1e-8).lt(b_jj) * mods[j] / b_jj.max(1e-8)  # 0 where the lobe cannot reach its own point
-        one_j = 1.0 + zero(w0[j])  # a Scale by it, not an Add of a float to a vector: Cycles' conversion
+        one_j = 1.0 + _zero(w0[j])  # a Scale by it, not an Add of a float to a vector: Cycles' conversion
         # nodes come last in its compile order, and all that hangs on them would wait for them
         for k in range(max(j - BAND_REACH, 0), min(j + BAND_REACH + 1, nb)):
             term = w0[j] * (b_jj if k == j else pair(j, nrm[k] * one_j))
             sums[k] = term if sums[k] is None else sums[k] + term
     # Cycles compiles a closure's inputs as it reaches the closure: were lobe 1's weight to need only
     # S_1, the other sums (and every column's frame values) would wait for lobe 2's closure.
-    z_all = zero(sum(sums[1:], sums[0]))
+    z_all = _zero(sum(sums[1:], sums[0]))
     wts = [w0[k] * mods[k] / (sums[k] + z_all).max(1e-30) for k in range(nb)]
     total = None
     for j in range(nb):
